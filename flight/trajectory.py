@@ -1,0 +1,525 @@
+"""Trajectories: piecewise polynomials through waypoints, sampled by the control loop.
+
+A :class:`Trajectory` holds one polynomial per segment and per axis (x, y, z in the
+ENU world, metres, and yaw, radians) on a single time scale.  Segment ``k`` runs
+from ``knots_s[k]`` to ``knots_s[k + 1]`` and is stored in *local* time
+``tau = t - knots_s[k]`` (seconds), ascending powers, padded to degree 7::
+
+    p_k(tau) = c[k, axis, 0] + c[k, axis, 1] tau + ... + c[k, axis, 7] tau^7
+
+The kinds (seed Section III, plus minimum snap):
+
+* ``quintic``: eq. (8)-(12), one 5th-order polynomial per segment with zero
+  velocity and acceleration at every waypoint (the vehicle stops at each one);
+* ``cubic``: eq. (13)-(18), the clamped C2 cubic spline: zero velocity at the
+  start and end, position, velocity and acceleration continuous inside;
+* ``minsnap``: 7th order, minimising the integral of squared snap, rest-to-rest
+  (velocity, acceleration and jerk zero at both ends), C6 at interior waypoints
+  (Richter, Bry and Roy's unconstrained formulation, solved as a banded system).
+
+Outside ``[0, duration_s]`` a trajectory holds its end point: the position of
+the nearest end and zero velocity, acceleration, jerk and snap.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_right
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+from scipy.linalg import solveh_banded
+
+from flight.frames import Vector3
+
+__all__ = [
+    "KINDS",
+    "Setpoint",
+    "Trajectory",
+    "build",
+    "cubic",
+    "minsnap",
+    "quintic",
+    "segment_times_from_speed",
+]
+
+KINDS = ("quintic", "cubic", "minsnap")
+"""Trajectory kinds understood by :func:`build`."""
+
+_NCOEF = 8  # coefficients per polynomial (degree 7); lower kinds are zero-padded
+_DUPLICATE_M = 1e-9  # consecutive waypoints closer than this are the same point
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the controller should track at one instant.
+
+    Attributes
+    ----------
+    position_m:
+        Desired position, ENU world, m.
+    velocity_m_s:
+        Desired velocity, ENU world, m/s.
+    acceleration_m_s2:
+        Feed-forward acceleration, ENU world, m/s^2 (gravity not included).
+    yaw_rad:
+        Desired heading, ENU (counter-clockwise from east), rad.
+    yaw_rate_rad_s:
+        Desired yaw rate, rad/s.
+    """
+
+    position_m: Vector3
+    velocity_m_s: Vector3
+    acceleration_m_s2: Vector3
+    yaw_rad: float
+    yaw_rate_rad_s: float
+
+
+def _derivative_factors() -> NDArray[np.float64]:
+    """``f[d, j] = (j + d)! / j!``: coefficient ``j`` of the ``d``-th derivative."""
+    f = np.zeros((_NCOEF, _NCOEF))
+    for d in range(_NCOEF):
+        for j in range(_NCOEF - d):
+            f[d, j] = math.factorial(j + d) / math.factorial(j)
+    return f
+
+
+class Trajectory:
+    """An immutable piecewise polynomial in x, y, z (ENU, m) and yaw (rad).
+
+    Build one with :func:`quintic`, :func:`cubic`, :func:`minsnap` or :func:`build`
+    rather than by hand.
+
+    Parameters
+    ----------
+    kind:
+        ``"quintic"``, ``"cubic"`` or ``"minsnap"``.
+    knots_s:
+        ``(N,)`` strictly increasing waypoint times, s; ``knots_s[0] == 0``.
+    coefficients:
+        ``(N - 1, 4, k)`` polynomial coefficients, ``k <= 8``, per segment and axis
+        (x, y, z, yaw), ascending powers of local time (seconds).
+    waypoints_m:
+        ``(N, 3)`` the waypoints the trajectory passes at ``knots_s``, ENU, m.
+    """
+
+    __slots__ = (
+        "_coef",
+        "_duration",
+        "_final",
+        "_kind",
+        "_knot_list",
+        "_knots",
+        "_segments",
+        "_start",
+        "_waypoints",
+        "_yaw_fixed",
+    )
+
+    def __init__(self, kind: str, knots_s: ArrayLike, coefficients: ArrayLike,
+                 waypoints_m: ArrayLike) -> None:
+        knots = np.array(knots_s, dtype=float)
+        coef_in = np.asarray(coefficients, dtype=float)
+        waypoints = np.array(waypoints_m, dtype=float)
+        if knots.ndim != 1 or knots.size < 2 or knots[0] != 0.0 or np.any(np.diff(knots) <= 0):
+            raise ValueError("knots_s must be strictly increasing, start at 0 and hold >= 2 times")
+        segments = knots.size - 1
+        if coef_in.ndim != 3 or coef_in.shape[:2] != (segments, 4) or coef_in.shape[2] > _NCOEF:
+            raise ValueError(f"coefficients must have shape ({segments}, 4, <=8), got {coef_in.shape}")
+        if waypoints.shape != (knots.size, 3):
+            raise ValueError(f"waypoints_m must have shape ({knots.size}, 3), got {waypoints.shape}")
+        coef = np.zeros((segments, 4, _NCOEF))
+        coef[:, :, : coef_in.shape[2]] = coef_in
+        for array in (knots, coef, waypoints):
+            array.setflags(write=False)
+        self._kind = kind
+        self._knots = knots
+        self._coef = coef
+        self._waypoints = waypoints
+        self._duration = float(knots[-1])
+        # The hot path works on plain Python floats: knot list for bisect, and per
+        # segment the position, velocity and acceleration coefficients of x, y, z
+        # plus yaw and yaw rate, each as a tuple (no numpy scalars, no loops).
+        factors = _derivative_factors()
+        self._knot_list = [float(k) for k in knots[:-1]]
+        segs = []
+        for k in range(segments):
+            c = coef[k]
+            rows = []
+            for d in range(3):
+                for axis in range(3):
+                    rows.append(tuple(float(v) for v in (c[axis, d:] * factors[d, : _NCOEF - d])))
+            rows.append(tuple(float(v) for v in c[3]))
+            rows.append(tuple(float(v) for v in (c[3, 1:] * factors[1, : _NCOEF - 1])))
+            segs.append(tuple(rows))
+        self._segments = segs
+        self._yaw_fixed = bool(np.all(coef[:, 3, 1:] == 0.0) and np.all(coef[:, 3, 0] == coef[0, 3, 0]))
+        zero = (0.0, 0.0, 0.0)
+        start_yaw = float(coef[0, 3, 0])
+        end_yaw = float(self._eval(np.array([self._duration]), 0, axes=slice(3, 4))[0, 0])
+        self._start = Setpoint(tuple(float(v) for v in waypoints[0]), zero, zero,  # type: ignore[arg-type]
+                               start_yaw, 0.0)
+        self._final = Setpoint(tuple(float(v) for v in waypoints[-1]), zero, zero,  # type: ignore[arg-type]
+                               end_yaw, 0.0)
+
+    @property
+    def kind(self) -> str:
+        """``"quintic"``, ``"cubic"`` or ``"minsnap"``."""
+        return self._kind
+
+    @property
+    def duration_s(self) -> float:
+        """Time from the first waypoint to the last, s."""
+        return self._duration
+
+    @property
+    def knots_s(self) -> NDArray[np.float64]:
+        """``(N,)`` read-only waypoint times, s; ``knots_s[0] == 0``."""
+        return self._knots
+
+    @property
+    def waypoints_m(self) -> NDArray[np.float64]:
+        """``(N, 3)`` read-only waypoints, ENU, m (consecutive duplicates removed)."""
+        return self._waypoints
+
+    @property
+    def coefficients(self) -> NDArray[np.float64]:
+        """``(N - 1, 4, 8)`` read-only coefficients: segment, axis (x, y, z, yaw), power.
+
+        Ascending powers of local time ``t - knots_s[k]`` in seconds.
+        """
+        return self._coef
+
+    @property
+    def segment_times_s(self) -> NDArray[np.float64]:
+        """``(N - 1,)`` duration of each segment, s."""
+        return np.diff(self._knots)
+
+    def __repr__(self) -> str:
+        return (f"Trajectory(kind={self._kind!r}, segments={len(self._segments)}, "
+                f"duration_s={self._duration:.3f})")
+
+    def sample(self, t_s: float) -> Setpoint:
+        """The setpoint at time ``t_s`` (s since the start); the control loop's hot path.
+
+        Before the start it returns the start point, after the end the final point,
+        both with zero velocity and acceleration.
+        """
+        if t_s <= 0.0:
+            if t_s < 0.0:
+                return self._start
+            k = 0
+        elif t_s > self._duration:
+            return self._final
+        else:
+            k = bisect_right(self._knot_list, t_s) - 1
+        d = t_s - self._knot_list[k]
+        px, py, pz, vx, vy, vz, ax, ay, az, yw, yr = self._segments[k]
+        a0, a1, a2, a3, a4, a5, a6, a7 = px
+        x = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * (a6 + d * a7))))))
+        a0, a1, a2, a3, a4, a5, a6, a7 = py
+        y = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * (a6 + d * a7))))))
+        a0, a1, a2, a3, a4, a5, a6, a7 = pz
+        z = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * (a6 + d * a7))))))
+        a0, a1, a2, a3, a4, a5, a6 = vx
+        u = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * a6)))))
+        a0, a1, a2, a3, a4, a5, a6 = vy
+        v = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * a6)))))
+        a0, a1, a2, a3, a4, a5, a6 = vz
+        w = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * a6)))))
+        a0, a1, a2, a3, a4, a5 = ax
+        p = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * a5))))
+        a0, a1, a2, a3, a4, a5 = ay
+        q = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * a5))))
+        a0, a1, a2, a3, a4, a5 = az
+        r = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * a5))))
+        if self._yaw_fixed:
+            return Setpoint((x, y, z), (u, v, w), (p, q, r), yw[0], 0.0)
+        a0, a1, a2, a3, a4, a5, a6, a7 = yw
+        yaw = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * (a6 + d * a7))))))
+        a0, a1, a2, a3, a4, a5, a6 = yr
+        rate = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * a6)))))
+        return Setpoint((x, y, z), (u, v, w), (p, q, r), yaw, rate)
+
+    def evaluate(self, t_s: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
+        """Position (or a derivative) at many times, vectorised.
+
+        Parameters
+        ----------
+        t_s:
+            ``(M,)`` times, s.
+        derivative:
+            0 position (m), 1 velocity (m/s), 2 acceleration (m/s^2), 3 jerk (m/s^3),
+            4 snap (m/s^4); 5..7 are accepted too (m/s^d).
+
+        Returns
+        -------
+        ``(M, 3)`` ENU values.  Outside ``[0, duration_s]`` the trajectory holds its
+        end point, so derivatives there are zero.
+        """
+        if derivative not in range(_NCOEF):
+            raise ValueError(f"derivative must be 0..4 (position..snap) or up to 7, got {derivative}")
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        if t.ndim != 1:
+            raise ValueError(f"t_s must be one-dimensional, got shape {t.shape}")
+        return self._eval(t, derivative, axes=slice(0, 3))
+
+    def evaluate_yaw(self, t_s: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
+        """``(M,)`` yaw (rad) or its ``derivative``-th time derivative (rad/s^d)."""
+        if derivative not in (0, 1, 2, 3, 4):
+            raise ValueError(f"derivative must be 0..4, got {derivative}")
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        return self._eval(t, derivative, axes=slice(3, 4))[:, 0]
+
+    def _eval(self, t: NDArray[np.float64], derivative: int, axes: slice) -> NDArray[np.float64]:
+        tc = np.clip(t, 0.0, self._duration)
+        k = np.clip(np.searchsorted(self._knots, tc, side="right") - 1, 0, len(self._segments) - 1)
+        d = tc - self._knots[k]
+        factors = _derivative_factors()[derivative, : _NCOEF - derivative]
+        c = self._coef[k, axes, derivative:] * factors  # (M, axes, n)
+        out = c[:, :, -1].copy()
+        for j in range(c.shape[2] - 2, -1, -1):
+            out = out * d[:, None] + c[:, :, j]
+        if derivative > 0:
+            out[(t < 0.0) | (t > self._duration)] = 0.0
+        return out
+
+    def time_scaled(self, factor: float) -> Trajectory:
+        """The same path flown ``factor`` times slower (every segment time times ``factor``).
+
+        Velocity scales by ``1 / factor``, acceleration by ``1 / factor**2``.
+        """
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"time scale factor must be finite and > 0, got {factor}")
+        powers = factor ** -np.arange(_NCOEF, dtype=float)
+        return Trajectory(self._kind, self._knots * factor, self._coef * powers, self._waypoints)
+
+
+def _prepare(waypoints_m: ArrayLike, segment_times_s: ArrayLike
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Validate, then drop consecutive duplicate waypoints together with their segments.
+
+    A zero-length segment carries no motion: removing it (and its time) keeps the
+    splines free of artificial loops and the maths free of division by zero.  If
+    every waypoint is the same point, one stationary segment of the total time
+    is kept.
+    """
+    points = np.asarray(waypoints_m, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"waypoints_m must have shape (N, 3), got {points.shape}")
+    if points.shape[0] < 2:
+        raise ValueError(f"a trajectory needs at least 2 waypoints, got {points.shape[0]}")
+    if not np.all(np.isfinite(points)):
+        bad = int(np.argwhere(~np.isfinite(points))[0, 0])
+        raise ValueError(f"waypoint {bad} is not finite: {points[bad].tolist()}")
+    times = np.asarray(segment_times_s, dtype=float)
+    if times.ndim == 0:
+        times = np.full(points.shape[0] - 1, float(times))
+    if times.shape != (points.shape[0] - 1,):
+        raise ValueError(f"need {points.shape[0] - 1} segment times for {points.shape[0]} "
+                         f"waypoints, got shape {times.shape}")
+    if not np.all(np.isfinite(times)) or np.any(times <= 0):
+        bad = int(np.argwhere(~(np.isfinite(times) & (times > 0)))[0, 0])
+        raise ValueError(f"segment times must be finite and > 0 s; segment {bad} has {times[bad]}")
+    moving = np.linalg.norm(np.diff(points, axis=0), axis=1) > _DUPLICATE_M
+    if not np.any(moving):
+        return points[[0, -1]], np.array([times.sum()])
+    keep = np.concatenate(([True], moving))
+    return points[keep], times[moving]
+
+
+def _knots(times: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.concatenate(([0.0], np.cumsum(times)))
+
+
+def _with_yaw(coef_xyz: NDArray[np.float64], yaw_rad: float) -> NDArray[np.float64]:
+    """Append a constant-yaw row to ``(S, 3, n)`` coefficients."""
+    if not math.isfinite(yaw_rad):
+        raise ValueError(f"yaw_rad must be finite, got {yaw_rad}")
+    coef = np.zeros((coef_xyz.shape[0], 4, coef_xyz.shape[2]))
+    coef[:, :3] = coef_xyz
+    coef[:, 3, 0] = yaw_rad
+    return coef
+
+
+def quintic(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float = 0.0) -> Trajectory:
+    """The seed's quintic: one 5th-order segment per pair of waypoints, eq. (9)-(12).
+
+    Each segment starts and ends at rest (zero velocity and acceleration), so the
+    vehicle stops at every waypoint.  The solution of eq. (9) in closed form is
+    ``x(t) = x_i + (x_f - x_i)(10 s^3 - 15 s^4 + 6 s^5)``, ``s = t / T``.
+
+    Parameters
+    ----------
+    waypoints_m:
+        ``(N, 3)`` waypoints, ENU, m, ``N >= 2``.
+    segment_times_s:
+        ``(N - 1,)`` segment durations, s (or one number for all).
+    yaw_rad:
+        Constant heading, rad.
+    """
+    points, times = _prepare(waypoints_m, segment_times_s)
+    delta = np.diff(points, axis=0)  # (S, 3)
+    tt = times[:, None]
+    coef = np.zeros((times.size, 3, 6))
+    coef[:, :, 0] = points[:-1]
+    coef[:, :, 3] = 10.0 * delta / tt**3
+    coef[:, :, 4] = -15.0 * delta / tt**4
+    coef[:, :, 5] = 6.0 * delta / tt**5
+    return Trajectory("quintic", _knots(times), _with_yaw(coef, yaw_rad), points)
+
+
+def cubic(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float = 0.0) -> Trajectory:
+    """The seed's C2 cubic spline, eq. (13)-(18).
+
+    Zero velocity at the first and last waypoint (clamped ends); position,
+    velocity and acceleration continuous at every interior waypoint.  The
+    acceleration at the ends is generally not zero.  Built with
+    :class:`scipy.interpolate.CubicSpline` (``bc_type="clamped"``).
+
+    Parameters are as for :func:`quintic`.
+    """
+    points, times = _prepare(waypoints_m, segment_times_s)
+    knots = _knots(times)
+    spline = CubicSpline(knots, points, axis=0, bc_type="clamped")
+    # PPoly stores (4, S, 3) in descending powers of local time; ours is ascending.
+    coef = np.transpose(spline.c[::-1], (1, 2, 0))
+    return Trajectory("cubic", knots, _with_yaw(coef, yaw_rad), points)
+
+
+def _hermite_inverse() -> NDArray[np.float64]:
+    """Map Hermite data on the unit interval to degree-7 coefficients.
+
+    Data ``[p(0), p'(0), p''(0), p'''(0), p(1), p'(1), p''(1), p'''(1)]``;
+    result: ascending coefficients of ``p(s)``, ``s`` in [0, 1].
+    """
+    f = _derivative_factors()
+    a = np.zeros((8, 8))
+    for d in range(4):
+        a[d, d] = f[d, 0]
+        a[4 + d, d:] = f[d, : 8 - d]
+    return np.linalg.inv(a)
+
+
+def _unit_snap_cost() -> NDArray[np.float64]:
+    """``Q[i, j] = integral_0^1 p_i''''(s) p_j''''(s) ds`` for monomials ``s^i``."""
+    q = np.zeros((8, 8))
+    f = _derivative_factors()[4]
+    for i in range(4, 8):
+        for j in range(4, 8):
+            q[i, j] = f[i - 4] * f[j - 4] / (i + j - 7)
+    return q
+
+
+def minsnap_hessian(times: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(S, 8, 8)`` snap cost of each segment as a quadratic form in real-time Hermite data.
+
+    Data per segment: position, velocity, acceleration and jerk at its start and
+    end.  The unit-interval cost is computed once; a segment of duration ``T``
+    scales derivative ``j`` by ``T^j`` and the integral by ``T^-7``.
+    """
+    hinv = _hermite_inverse()
+    unit = hinv.T @ _unit_snap_cost() @ hinv  # cost of normalized Hermite data
+    orders = np.tile(np.arange(4), 2)
+    scale = times[:, None] ** orders[None, :]  # (S, 8): T^j
+    return unit[None] * scale[:, :, None] * scale[:, None, :] / times[:, None, None] ** 7
+
+
+def minsnap(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float = 0.0) -> Trajectory:
+    """Minimum-snap trajectory: 7th-order segments, rest-to-rest, C6 inside.
+
+    Minimises the integral of squared snap over the whole trajectory with the
+    waypoints fixed at ``knots_s`` and velocity, acceleration and jerk zero at
+    both ends.  The free variables are velocity, acceleration and jerk at every
+    interior waypoint (Richter, Bry and Roy's unconstrained formulation); their
+    normal equations are block-tridiagonal (3x3 blocks), symmetric positive
+    definite, and are solved as a banded Cholesky system after symmetric diagonal
+    scaling, so the cost is linear in the number of segments and independent of
+    the time scale.
+
+    Parameters are as for :func:`quintic`.
+    """
+    points, times = _prepare(waypoints_m, segment_times_s)
+    s = times.size
+    m = minsnap_hessian(times)  # (S, 8, 8)
+    data = np.zeros((s, 8, 3))  # Hermite data per segment: rows 0..3 start, 4..7 end
+    data[:, 0] = points[:-1]
+    data[:, 4] = points[1:]
+    if s > 1:
+        n = 3 * (s - 1)
+        # Knot i (1..S-1) ends segment i-1 (rows 5..7) and starts segment i (rows 1..3).
+        diag = m[:-1, 5:8, 5:8] + m[1:, 1:4, 1:4]  # (S-1, 3, 3)
+        upper = m[1:-1, 1:4, 5:8]  # (S-2, 3, 3): knot i to knot i+1 through segment i
+        rhs = -(m[:-1, 5:8, 0, None] * points[:-2, None] + m[:-1, 5:8, 4, None] * points[1:-1, None]
+                + m[1:, 1:4, 0, None] * points[1:-1, None] + m[1:, 1:4, 4, None] * points[2:, None])
+        rhs = rhs.reshape(n, 3)
+        # Upper banded storage, bandwidth 5: ab[5 + r - c, c] = H[r, c] for r <= c.
+        ab = np.zeros((6, n))
+        blk = np.arange(s - 1) * 3
+        for a in range(3):
+            for b in range(a, 3):
+                ab[5 + a - b, blk + b] = diag[:, a, b]
+        for a in range(3):
+            for b in range(3):
+                ab[5 + a - 3 - b, blk[:-1] + 3 + b] = upper[:, a, b]
+        scale = 1.0 / np.sqrt(ab[5])
+        # Symmetric Jacobi scaling: H' = D H D with D = diag(scale), for conditioning.
+        for off in range(min(6, n)):
+            ab[5 - off, off:] *= scale[: n - off] * scale[off:]
+        free = solveh_banded(ab, rhs * scale[:, None], check_finite=False) * scale[:, None]
+        free = free.reshape(s - 1, 3, 3)
+        data[1:, 1:4] = free
+        data[:-1, 5:8] = free
+    hinv = _hermite_inverse()
+    orders = np.tile(np.arange(4), 2)
+    normalized = data * (times[:, None] ** orders[None, :])[:, :, None]  # T^j x^(j)
+    coef_unit = np.einsum("ij,sjk->sik", hinv, normalized)  # (S, 8, 3) powers of s = tau/T
+    coef = coef_unit / (times[:, None] ** np.arange(8)[None, :])[:, :, None]
+    return Trajectory("minsnap", _knots(times), _with_yaw(np.transpose(coef, (0, 2, 1)), yaw_rad),
+                      points)
+
+
+def build(kind: str, waypoints_m: ArrayLike, segment_times_s: ArrayLike,
+          yaw_rad: float = 0.0) -> Trajectory:
+    """Build a trajectory of ``kind`` (one of :data:`KINDS`); arguments as for :func:`quintic`."""
+    builders: dict[str, Any] = {"quintic": quintic, "cubic": cubic, "minsnap": minsnap}
+    if kind not in builders:
+        raise ValueError(f"unknown trajectory kind {kind!r}; use one of {', '.join(KINDS)}")
+    trajectory: Trajectory = builders[kind](waypoints_m, segment_times_s, yaw_rad)
+    return trajectory
+
+
+def segment_times_from_speed(waypoints_m: ArrayLike, speed_m_s: float,
+                             min_segment_s: float = 0.5) -> NDArray[np.float64]:
+    """Segment durations from an average speed, as the seed did: ``T = |x_f - x_i| / v``.
+
+    Each time is floored at ``min_segment_s`` so that short (or zero-length)
+    segments do not demand violent accelerations.
+
+    Parameters
+    ----------
+    waypoints_m:
+        ``(N, 3)`` waypoints, ENU, m.
+    speed_m_s:
+        Average speed along each segment, m/s, > 0.
+    min_segment_s:
+        Shortest allowed segment, s, > 0.
+
+    Returns
+    -------
+    ``(N - 1,)`` durations, s.
+    """
+    points = np.asarray(waypoints_m, dtype=float)
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 2:
+        raise ValueError(f"waypoints_m must have shape (N >= 2, 3), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise ValueError("waypoints_m must be finite")
+    if not (math.isfinite(speed_m_s) and speed_m_s > 0):
+        raise ValueError(f"speed_m_s must be finite and > 0, got {speed_m_s}")
+    if not (math.isfinite(min_segment_s) and min_segment_s > 0):
+        raise ValueError(f"min_segment_s must be finite and > 0, got {min_segment_s}")
+    distance = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    return np.maximum(distance / speed_m_s, min_segment_s)
