@@ -1,0 +1,476 @@
+"""Rigid-body dynamics of the emulated quadrotor: the physics core of ``sim_vehicle``.
+
+One physics step (period ``dt = 1 / physics_rate_hz``), everything held over the step:
+
+1. the onboard attitude controller (:mod:`sim_vehicle.attitude`) turns the attitude
+   setpoint and the current state into a body torque command;
+2. the mixer (:mod:`sim_vehicle.motors`) turns collective thrust + torque into four
+   rotor thrust commands in ``[0, max_thrust_n / 4]`` (roll/pitch before thrust before yaw);
+3. each rotor's thrust lags its command (first order, exact under the held command);
+4. the 6-DOF rigid body is integrated with classic RK4: gravity, thrust along body +z,
+   linear drag per world axis against the air velocity ``v - wind``, rotor torques, the
+   gyroscopic term ``-w x J w`` and yaw reaction torques.  The rotor thrust inside the
+   step is the exact lag solution at each RK4 stage time;
+5. the quaternion is renormalized; ground contact at ``z = 0`` is applied.
+
+Why RK4 rather than semi-implicit Euler: the step is compiled (numba), where a
+derivative evaluation costs tens of nanoseconds against the microseconds of the
+Python boundary, so RK4's four evaluations are nearly free in wall time.  What it
+buys is accuracy: semi-implicit Euler has an O(dt) global error (free fall at 1 kHz
+is 4.9 mm off after 1 s, and the attitude loop's fast poles, near 55 rad/s on the
+nano, are integrated with a few per cent phase error), while RK4 is exact for free
+fall and constant tilt and has O(dt^4) error elsewhere.  The controller still runs
+once per step with its output held, like a real autopilot's rate loop.
+
+Ground contact: while ``on_ground`` the vehicle is held on the floor, level, at its
+yaw, with zero velocity; its rotors keep following their commands.  It lifts off in
+the first step in which the rotors' total thrust exceeds its weight.  When an
+airborne vehicle reaches ``z < 0`` it is put back on the floor and its downward
+velocity is removed; if its thrust is then below its weight it comes to rest
+(levelled, stopped: the legs and friction take the load).
+
+Frames and units: world ENU (z up), body FLU, SI units, quaternions ``(w, x, y, z)``
+rotating body vectors into the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from flight.frames import Quaternion, Vector3
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
+from sim_vehicle.attitude import AttitudeGains, rate_setpoint, torque_command
+from sim_vehicle.motors import body_torque, decay_factor, mix, rotor_thrust_after
+
+__all__ = [
+    "MIN_PHYSICS_RATE_HZ",
+    "AttitudeSetpoint",
+    "Quadrotor",
+    "RigidBodyState",
+    "compile_kernels",
+]
+
+MIN_PHYSICS_RATE_HZ = 500.0
+"""Slowest physics rate accepted, Hz (the issue's floor; the attitude loop is tuned for it)."""
+
+# Layout of the parameter array handed to the kernel.
+_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ, _ARM, _KYAW, _FMAX, _DT, _EH, _EF = range(
+    17
+)
+_PARAMS = 17
+# Layout of the state array: position 0-2, velocity 3-5, quaternion 6-9, rates 10-12,
+# rotor thrusts 13-16, on_ground 17 (0.0 or 1.0).
+_STATE = 18
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSetpoint:
+    """What the autopilot's onboard attitude loop is asked to hold.
+
+    Attributes
+    ----------
+    attitude:
+        Desired attitude, body FLU -> world ENU, ``(w, x, y, z)``.  Need not be of unit
+        norm (it is normalized); must not be zero.
+    thrust:
+        Normalized collective thrust 0..1, mapped to newtons by the profile's thrust
+        curve (``VehicleProfile.thrust_n``); values outside are clipped.
+    yaw_rate_rad_s:
+        Optional yaw-rate feed-forward about world +z, rad/s, added to the rate
+        setpoint (PX4 ``yaw_sp_move_rate``).  The attitude's yaw is still held, so a
+        caller that wants a rate-only yaw should also advance the setpoint's yaw.
+    """
+
+    attitude: Quaternion
+    thrust: float
+    yaw_rate_rad_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RigidBodyState:
+    """The emulated vehicle's true state.
+
+    Attributes
+    ----------
+    position_m:
+        Position of the centre of mass, world ENU, m.
+    velocity_m_s:
+        Velocity, world ENU, m/s.
+    attitude:
+        Body FLU -> world ENU, unit quaternion ``(w, x, y, z)``.
+    angular_velocity_rad_s:
+        Body rates, body FLU, rad/s.
+    rotor_thrust_n:
+        Thrust of each rotor, N, in the order of :mod:`sim_vehicle.motors`
+        (front-right, rear-left, front-left, rear-right).
+    on_ground:
+        Resting on the floor (``z = 0``), held by it.
+    """
+
+    position_m: Vector3
+    velocity_m_s: Vector3
+    attitude: Quaternion
+    angular_velocity_rad_s: Vector3
+    rotor_thrust_n: tuple[float, float, float, float]
+    on_ground: bool
+
+    @property
+    def total_thrust_n(self) -> float:
+        """Sum of the rotor thrusts, N."""
+        f = self.rotor_thrust_n
+        return f[0] + f[1] + f[2] + f[3]
+
+
+class Quadrotor:
+    """An X-configuration quadrotor with its onboard attitude loop: a pure step function.
+
+    ``advance(state, setpoint, duration_s)`` returns the state ``duration_s`` later; it
+    reads no clock and keeps no state between calls, so the same inputs always give
+    the same output.  The first ``advance`` of a process compiles (or loads from the
+    on-disk cache) the numba kernels; call :func:`compile_kernels` at start-up to pay
+    that cost up front.
+
+    Parameters
+    ----------
+    profile:
+        The airframe, taken as the truth (use ``profile.with_mass`` for a true mass that
+        differs from the offboard side's belief).
+    physics_rate_hz:
+        Fixed integration rate, Hz, at least :data:`MIN_PHYSICS_RATE_HZ`.
+    wind_m_s:
+        Constant wind, world ENU, m/s; drag acts on the velocity relative to it.
+    gains:
+        Attitude controller gains; by default tuned from the profile
+        (:meth:`AttitudeGains.for_profile`).
+    """
+
+    __slots__ = ("_gains", "_params", "gains", "physics_rate_hz", "profile", "wind_m_s")
+
+    def __init__(
+        self,
+        profile: VehicleProfile,
+        *,
+        physics_rate_hz: float = 1000.0,
+        wind_m_s: Vector3 = (0.0, 0.0, 0.0),
+        gains: AttitudeGains | None = None,
+    ) -> None:
+        if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
+            raise ValueError(
+                f"physics_rate_hz must be a finite rate >= {MIN_PHYSICS_RATE_HZ:g} Hz, got {physics_rate_hz}"
+            )
+        wind = tuple(float(w) for w in wind_m_s)
+        if len(wind) != 3 or not all(math.isfinite(w) for w in wind):
+            raise ValueError(f"wind_m_s must be three finite numbers (ENU, m/s), got {wind_m_s!r}")
+        self.profile = profile
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.wind_m_s: Vector3 = wind  # type: ignore[assignment]
+        self.gains = gains if gains is not None else AttitudeGains.for_profile(profile)
+        dt = 1.0 / self.physics_rate_hz
+        params = np.zeros(_PARAMS)
+        params[_MASS] = profile.mass_kg
+        params[_G] = GRAVITY_M_S2
+        params[_JX : _JZ + 1] = profile.inertia_kg_m2
+        params[_DX : _DZ + 1] = profile.drag_coefficient_n_s_m
+        params[_WX : _WZ + 1] = wind
+        params[_ARM] = profile.arm_length_m / math.sqrt(2.0)
+        params[_KYAW] = profile.yaw_torque_per_thrust_m
+        params[_FMAX] = profile.max_thrust_n / 4.0
+        params[_DT] = dt
+        params[_EH] = decay_factor(0.5 * dt, profile.motor_time_constant_s)
+        params[_EF] = decay_factor(dt, profile.motor_time_constant_s)
+        self._params = params
+        self._gains = self.gains.as_array()
+
+    @property
+    def physics_dt_s(self) -> float:
+        """Length of one physics step, s."""
+        return 1.0 / self.physics_rate_hz
+
+    def steps(self, duration_s: float) -> int:
+        """Number of whole physics steps ``advance`` takes for ``duration_s``.
+
+        ``round(duration_s * physics_rate_hz)``: each call rounds on its own, with no
+        remainder carried to the next, so a caller keeping simulated time should add
+        ``steps(d) * physics_dt_s``.  Durations that are multiples of the step (the
+        intended use) are exact.
+        """
+        if not duration_s >= 0.0 or not math.isfinite(duration_s):
+            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s}")
+        return round(duration_s * self.physics_rate_hz)
+
+    def initial_state(
+        self, position_m: Vector3 = (0.0, 0.0, 0.0), yaw_rad: float = 0.0
+    ) -> RigidBodyState:
+        """The vehicle at rest, level, with yaw ``yaw_rad`` (ENU, from east) and motors stopped.
+
+        At ``z = 0`` it rests on the ground; a higher ``z`` gives a vehicle at rest in
+        the air (it will fall unless given thrust).
+
+        Raises
+        ------
+        ValueError
+            The position is below the floor or not finite.
+        """
+        x, y, z = (float(v) for v in position_m)
+        if not all(math.isfinite(v) for v in (x, y, z, yaw_rad)):
+            raise ValueError(
+                f"initial position and yaw must be finite, got {position_m!r}, {yaw_rad!r}"
+            )
+        if z < 0.0:
+            raise ValueError(f"initial position is below the floor (z = {z} m < 0)")
+        half = 0.5 * float(yaw_rad)
+        return RigidBodyState(
+            position_m=(x, y, z),
+            velocity_m_s=(0.0, 0.0, 0.0),
+            attitude=(math.cos(half), 0.0, 0.0, math.sin(half)),
+            angular_velocity_rad_s=(0.0, 0.0, 0.0),
+            rotor_thrust_n=(0.0, 0.0, 0.0, 0.0),
+            on_ground=z == 0.0,
+        )
+
+    def advance(
+        self, state: RigidBodyState, setpoint: AttitudeSetpoint | None, duration_s: float
+    ) -> RigidBodyState:
+        """The state ``duration_s`` seconds after ``state`` with ``setpoint`` held.
+
+        Integrates :meth:`steps` whole physics steps.  ``setpoint=None`` means disarmed:
+        every rotor is commanded to zero thrust (and spins down through its lag).
+
+        Raises
+        ------
+        ValueError
+            Negative or non-finite duration, zero or non-finite setpoint quaternion,
+            non-finite thrust.
+        """
+        steps = self.steps(duration_s)
+        if steps == 0:
+            return state
+        if setpoint is None:
+            armed = False
+            sw, sx, sy, sz, thrust_n, yaw_rate = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        else:
+            armed = True
+            sw, sx, sy, sz = setpoint.attitude
+            norm = math.sqrt(sw * sw + sx * sx + sy * sy + sz * sz)
+            if not (norm > 1e-9 and math.isfinite(norm)):
+                raise ValueError(f"setpoint attitude {setpoint.attitude} cannot be normalized")
+            sw, sx, sy, sz = sw / norm, sx / norm, sy / norm, sz / norm
+            if not math.isfinite(setpoint.thrust):
+                raise ValueError(f"setpoint thrust must be finite, got {setpoint.thrust}")
+            thrust_n = self.profile.thrust_n(setpoint.thrust)
+            yaw_rate = 0.0 if setpoint.yaw_rate_rad_s is None else float(setpoint.yaw_rate_rad_s)
+            if not math.isfinite(yaw_rate):
+                raise ValueError(f"setpoint yaw rate must be finite, got {yaw_rate}")
+        x = np.array(
+            (
+                *state.position_m,
+                *state.velocity_m_s,
+                *state.attitude,
+                *state.angular_velocity_rad_s,
+                *state.rotor_thrust_n,
+                1.0 if state.on_ground else 0.0,
+            ),
+            dtype=np.float64,
+        )
+        if x.shape != (_STATE,):
+            raise ValueError("state has fields of the wrong length")
+        out = _advance(
+            x, self._params, self._gains, sw, sx, sy, sz, thrust_n, yaw_rate, armed, steps
+        )
+        v = out.tolist()
+        return RigidBodyState(
+            position_m=(v[0], v[1], v[2]),
+            velocity_m_s=(v[3], v[4], v[5]),
+            attitude=(v[6], v[7], v[8], v[9]),
+            angular_velocity_rad_s=(v[10], v[11], v[12]),
+            rotor_thrust_n=(v[13], v[14], v[15], v[16]),
+            on_ground=v[17] != 0.0,
+        )
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's on-disk cache) the physics kernels now.
+
+    Otherwise the first :meth:`Quadrotor.advance` of the process pays it: about a
+    second or more on a cold cache, a few hundred milliseconds from the cache.
+    """
+    params = np.zeros(_PARAMS)
+    params[_MASS] = 1.0
+    params[_JX : _JZ + 1] = 1.0
+    params[_ARM] = params[_KYAW] = params[_FMAX] = params[_DT] = 1e-3
+    x = np.zeros(_STATE)
+    x[6] = 1.0
+    x[17] = 1.0
+    _advance(x, params, np.zeros(12), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
+
+
+@njit(cache=True)
+def _derivative(
+    vx: float,
+    vy: float,
+    vz: float,
+    qw: float,
+    qx: float,
+    qy: float,
+    qz: float,
+    wx: float,
+    wy: float,
+    wz: float,
+    thrust_n: float,
+    tx: float,
+    ty: float,
+    tz: float,
+    p: np.ndarray,
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """Time derivatives of velocity (world), quaternion and body rates."""
+    m = p[_MASS]
+    # Body +z in the world: the third column of R(q).
+    bx = 2.0 * (qx * qz + qw * qy)
+    by = 2.0 * (qy * qz - qw * qx)
+    bz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    ax = (thrust_n * bx - p[_DX] * (vx - p[_WX])) / m
+    ay = (thrust_n * by - p[_DY] * (vy - p[_WY])) / m
+    az = (thrust_n * bz - p[_DZ] * (vz - p[_WZ])) / m - p[_G]
+    dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
+    dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
+    dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
+    dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
+    jx = p[_JX]
+    jy = p[_JY]
+    jz = p[_JZ]
+    # Euler's equations: J dw/dt = tau - w x (J w).
+    dwx = (tx - (jz - jy) * wy * wz) / jx
+    dwy = (ty - (jx - jz) * wz * wx) / jy
+    dwz = (tz - (jy - jx) * wx * wy) / jz
+    return ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz
+
+
+@njit(cache=True)
+def _advance(
+    x0: np.ndarray,
+    p: np.ndarray,
+    gains: np.ndarray,
+    sw: float,
+    sx: float,
+    sy: float,
+    sz: float,
+    thrust_n: float,
+    yaw_rate: float,
+    armed: bool,
+    steps: int,
+) -> np.ndarray:
+    """``steps`` physics steps from state array ``x0`` (layout ``_STATE``); a new array."""
+    px, py, pz = x0[0], x0[1], x0[2]
+    vx, vy, vz = x0[3], x0[4], x0[5]
+    qw, qx, qy, qz = x0[6], x0[7], x0[8], x0[9]
+    wx, wy, wz = x0[10], x0[11], x0[12]
+    f0, f1, f2, f3 = x0[13], x0[14], x0[15], x0[16]
+    grounded = x0[17] != 0.0
+    dt = p[_DT]
+    eh = p[_EH]
+    ef = p[_EF]
+    arm = p[_ARM]
+    kyaw = p[_KYAW]
+    fmax = p[_FMAX]
+    # Net upward force on a level vehicle at rest, less its thrust.
+    rest_force = -p[_MASS] * p[_G] + p[_DZ] * p[_WZ]
+    for _ in range(steps):
+        thrust0 = f0 + f1 + f2 + f3
+        t0x, t0y, t0z = body_torque(f0, f1, f2, f3, arm, kyaw)
+        if armed:
+            if grounded:
+                alx = aly = alz = 0.0
+            else:
+                d = _derivative(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p)
+                alx, aly, alz = d[7], d[8], d[9]
+            rx, ry, rz = rate_setpoint(qw, qx, qy, qz, sw, sx, sy, sz, yaw_rate, gains)
+            cx, cy, cz = torque_command(
+                wx, wy, wz, rx, ry, rz, alx, aly, alz, gains, p[_JX], p[_JY], p[_JZ]
+            )
+            c0, c1, c2, c3 = mix(thrust_n, cx, cy, cz, arm, kyaw, fmax)
+        else:
+            c0 = c1 = c2 = c3 = 0.0
+        n0 = rotor_thrust_after(f0, c0, ef)
+        n1 = rotor_thrust_after(f1, c1, ef)
+        n2 = rotor_thrust_after(f2, c2, ef)
+        n3 = rotor_thrust_after(f3, c3, ef)
+        if grounded:
+            if n0 + n1 + n2 + n3 + rest_force <= 0.0:
+                f0, f1, f2, f3 = n0, n1, n2, n3
+                continue
+            grounded = False
+        # Rotor thrust and torque at the RK4 stage times (exact lag under the held command).
+        thrust_c = c0 + c1 + c2 + c3
+        tcx, tcy, tcz = body_torque(c0, c1, c2, c3, arm, kyaw)
+        thrust_h = thrust_c + (thrust0 - thrust_c) * eh
+        thx = tcx + (t0x - tcx) * eh
+        thy = tcy + (t0y - tcy) * eh
+        thz = tcz + (t0z - tcz) * eh
+        thrust1 = n0 + n1 + n2 + n3
+        t1x, t1y, t1z = body_torque(n0, n1, n2, n3, arm, kyaw)
+
+        k1 = _derivative(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p)
+        h = 0.5 * dt
+        v2x, v2y, v2z = vx + h * k1[0], vy + h * k1[1], vz + h * k1[2]
+        k2 = _derivative(
+            v2x, v2y, v2z,
+            qw + h * k1[3], qx + h * k1[4], qy + h * k1[5], qz + h * k1[6],
+            wx + h * k1[7], wy + h * k1[8], wz + h * k1[9],
+            thrust_h, thx, thy, thz, p,
+        )  # fmt: skip
+        v3x, v3y, v3z = vx + h * k2[0], vy + h * k2[1], vz + h * k2[2]
+        k3 = _derivative(
+            v3x, v3y, v3z,
+            qw + h * k2[3], qx + h * k2[4], qy + h * k2[5], qz + h * k2[6],
+            wx + h * k2[7], wy + h * k2[8], wz + h * k2[9],
+            thrust_h, thx, thy, thz, p,
+        )  # fmt: skip
+        v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+        k4 = _derivative(
+            v4x, v4y, v4z,
+            qw + dt * k3[3], qx + dt * k3[4], qy + dt * k3[5], qz + dt * k3[6],
+            wx + dt * k3[7], wy + dt * k3[8], wz + dt * k3[9],
+            thrust1, t1x, t1y, t1z, p,
+        )  # fmt: skip
+        s = dt / 6.0
+        px += s * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+        py += s * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+        pz += s * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
+        vx += s * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        vy += s * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        vz += s * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        qw += s * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        qx += s * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        qy += s * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        qz += s * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        wx += s * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+        wy += s * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+        wz += s * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        qw *= inv
+        qx *= inv
+        qy *= inv
+        qz *= inv
+        f0, f1, f2, f3 = n0, n1, n2, n3
+        if pz < 0.0:
+            pz = 0.0
+            vz = max(vz, 0.0)
+            if thrust1 + rest_force <= 0.0:
+                # Touch-down: the legs take the load; level the vehicle at its yaw and stop it.
+                grounded = True
+                vx = vy = vz = 0.0
+                wx = wy = wz = 0.0
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+    out = np.empty(_STATE)
+    out[0], out[1], out[2] = px, py, pz
+    out[3], out[4], out[5] = vx, vy, vz
+    out[6], out[7], out[8], out[9] = qw, qx, qy, qz
+    out[10], out[11], out[12] = wx, wy, wz
+    out[13], out[14], out[15], out[16] = f0, f1, f2, f3
+    out[17] = 1.0 if grounded else 0.0
+    return out
