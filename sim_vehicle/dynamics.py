@@ -239,6 +239,9 @@ class Quadrotor:
 
         Integrates :meth:`steps` whole physics steps.  ``setpoint=None`` means disarmed:
         every rotor is commanded to zero thrust (and spins down through its lag).
+        When the duration is not a multiple of the physics step (200 Hz control on
+        500 Hz physics), keep simulated time as a whole number of steps and use
+        :meth:`advance_steps`, so the rounding never accumulates.
 
         Raises
         ------
@@ -246,7 +249,21 @@ class Quadrotor:
             Negative or non-finite duration, zero or non-finite setpoint quaternion,
             non-finite thrust.
         """
-        steps = self.steps(duration_s)
+        return self.advance_steps(state, setpoint, self.steps(duration_s))
+
+    def advance_steps(
+        self, state: RigidBodyState, setpoint: AttitudeSetpoint | None, steps: int
+    ) -> RigidBodyState:
+        """The state ``steps`` physics steps (each :attr:`physics_dt_s`) after ``state``.
+
+        Raises
+        ------
+        ValueError
+            Negative step count, or a bad setpoint as for :meth:`advance`.
+        """
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"steps must be >= 0, got {steps}")
         if steps == 0:
             return state
         if setpoint is None:
