@@ -1,0 +1,185 @@
+"""``flight``: fly missions, plan them, and report on runs.
+
+Only this module prints.  Exit status: 0 success, 1 the flight ended on a
+failsafe or was interrupted, 2 bad input (nothing armed), 3 the vehicle could
+not be reached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from flight.errors import ConfigError, FlightError, LinkTimeout
+from flight.metrics import format_tables
+from flight.mission import Mission, check_flight_volume, load_mission
+from flight.offboard import OffboardFlight, Phase
+from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
+from flight.vehicle import bundled_vehicle_names, load_vehicle
+
+__all__ = ["build_parser", "main"]
+
+_KIND_LETTER = {"quintic": "Q", "cubic": "C", "minsnap": "M"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``flight`` argument parser."""
+    parser = argparse.ArgumentParser(prog="flight", description="Offboard quadrotor flight stack over MAVLink.")
+    parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    fly_p = sub.add_parser("fly", help="fly a mission (against the bundled emulator unless --connect is given)",
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    fly_p.add_argument("mission", type=Path, help="mission YAML file")
+    fly_p.add_argument("--connect", metavar="URL", default=None,
+                       help="vehicle address: udpout:HOST:PORT, udpin:HOST:PORT or HOST:PORT; "
+                            "default: start the bundled emulator on a free loopback port")
+    fly_p.add_argument("--speed", default="1", metavar="FACTOR|max",
+                       help="'max' flies the bundled emulator in lockstep as fast as possible; "
+                            "a number flies in real time scaled by that factor")
+    fly_p.add_argument("--lockstep", action="store_true",
+                       help="with --connect: the peer is a lockstep sim-vehicle (take time from its ticks)")
+    fly_p.add_argument("--vehicle", metavar="NAME|FILE", default=None,
+                       help=f"fly another vehicle profile ({', '.join(bundled_vehicle_names())} or a YAML file)")
+    fly_p.add_argument("--run-dir", type=Path, default=None, help="output folder (default: a new one under logs/)")
+    fly_p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                       help="how long to wait for the vehicle's first HEARTBEAT")
+
+    report_p = sub.add_parser("report", help="print Tables I and II of one or more run directories")
+    report_p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
+    report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``flight``; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(name)s: %(message)s")
+    try:
+        if args.command == "fly":
+            return _fly(args)
+        if args.command == "report":
+            return _report(args)
+    except ConfigError as exc:
+        print(f"flight: error: {exc}", file=sys.stderr)
+        return 2
+    except FlightError as exc:
+        print(f"flight: error: {exc}", file=sys.stderr)
+        return 2
+    parser.error(f"unknown command {args.command}")
+    return 2
+
+
+def _load(args: argparse.Namespace) -> Mission:
+    mission = load_mission(args.mission)
+    if args.vehicle is not None:
+        vehicle = load_vehicle(args.vehicle)
+        mission = mission.with_vehicle(vehicle, str(Path(args.vehicle).resolve()) if Path(args.vehicle).is_file() else args.vehicle)
+        check_flight_volume(mission, source=f"{args.mission} flown with --vehicle {args.vehicle}")
+    return mission
+
+
+class _Status:
+    """Live status line on a terminal; phase changes as plain lines otherwise."""
+
+    def __init__(self, total_s: float) -> None:
+        self._tty = sys.stderr.isatty()
+        self._total_s = total_s
+        self._phase: Phase | None = None
+        self._last_wall = 0.0
+
+    def __call__(self, phase: Phase, now: float, mission_t: float, error_m: float) -> None:
+        if phase is not self._phase:
+            self._phase = phase
+            if not self._tty:
+                print(f"t={now:8.3f} s  {phase.name}", file=sys.stderr, flush=True)
+        if self._tty:
+            wall = time.monotonic()
+            if wall - self._last_wall >= 0.1:
+                self._last_wall = wall
+                shown = max(mission_t, 0.0)
+                print(f"\r{phase.name:<13} t {shown:6.1f}/{self._total_s:.1f} s  error {error_m * 100:5.1f} cm ",
+                      end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self._tty:
+            print(file=sys.stderr)
+
+
+def _fly(args: argparse.Namespace) -> int:
+    mission = _load(args)
+    if args.speed == "max":
+        speed, lockstep = None, True
+        if args.connect is not None and not args.lockstep:
+            raise ConfigError("--speed", "speed", "'max' needs a lockstep peer", "add --lockstep (sim-vehicle --lockstep) or give a factor")
+    else:
+        try:
+            speed = float(args.speed)
+        except ValueError:
+            raise ConfigError("--speed", "speed", f"'{args.speed}' is not a number", "give 'max' or a factor such as 1") from None
+        if not speed > 0:
+            raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give 'max' or a factor such as 1")
+        lockstep = bool(args.lockstep)
+    run_dir = args.run_dir or new_run_dir(mission)
+    options = RunOptions(connect=args.connect, lockstep=lockstep, speed=speed, run_dir=run_dir,
+                         connect_timeout_s=args.connect_timeout)
+    from flight.runner import build_trajectory
+
+    status = _Status(build_trajectory(mission).duration_s)
+    flights: list[OffboardFlight] = []
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        for f in flights:
+            f.interrupt_requested = True
+        if not flights:
+            raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        summary = fly(mission, options, on_tick=status, on_flight=flights.append)
+    except LinkTimeout as exc:
+        status.close()
+        print(f"flight: error: {connect_error_message(exc, args.connect or 'the bundled emulator')}", file=sys.stderr)
+        return 3
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    status.close()
+    _print_run(summary)
+    print(run_dir)
+    return 0 if summary["completed"] else 1
+
+
+def _print_run(summary: dict[str, Any]) -> None:
+    print(f"{summary['mission']}: {summary['outcome_message']} "
+          f"({summary['duration_s']:.1f} s flown in {summary['wall_time_s']:.2f} s wall, {summary['samples']} samples)")
+    print(format_tables([(summary["mission"], _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary)]), end="")
+
+
+def _report(args: argparse.Namespace) -> int:
+    runs = []
+    for run_dir in args.run_dirs:
+        path = run_dir / "summary.json"
+        try:
+            summary = json.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ConfigError(str(path), "", f"cannot read ({exc.strerror})", "give a run directory written by 'flight fly'") from exc
+        except json.JSONDecodeError as exc:
+            raise ConfigError(str(path), "", f"not valid JSON ({exc.msg})", "give a run directory written by 'flight fly'") from exc
+        runs.append((summary.get("mission", run_dir.name), _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
+    if args.json:
+        print(json.dumps([{"run_dir": str(d), "mission": s["mission"], "type": k,
+                           "position_error": s["position_error"], "velocity_error": s["velocity_error"]}
+                          for d, (_, k, s) in zip(args.run_dirs, runs)], indent=2))
+    else:
+        print(format_tables(runs), end="")
+    return 0

@@ -1,0 +1,370 @@
+"""The MAVLink boundary of the offboard side.
+
+:class:`MavlinkLink` turns datagrams into domain events and domain commands
+into MAVLink 2 packets; no other module of :mod:`flight` sees a pymavlink
+message.  Frames change here and only here (through :mod:`flight.frames`):
+everything above speaks ENU/FLU, everything on the wire is NED/FRD.
+
+Outgoing packets are queued and leave in one datagram per :meth:`flush`, as
+PX4 itself batches packets per UDP datagram; receivers parse a byte stream, so
+any MAVLink peer accepts this.  Every packet in both directions is written to
+the run's ``.tlog`` (8-byte big-endian Unix microseconds, then the packet),
+which pymavlink's ``mavlogdump.py`` reads.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import BinaryIO
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from flight.errors import LinkTimeout
+from flight.frames import (
+    Quaternion,
+    Vector3,
+    ned_to_enu,
+    quaternion_enu_flu_to_ned_frd,
+    quaternion_from_euler,
+    quaternion_ned_frd_to_enu_flu,
+)
+from flight.transport import Transport
+
+__all__ = [
+    "AttitudeReport",
+    "CommandAck",
+    "Event",
+    "Heartbeat",
+    "LandedState",
+    "LinkStats",
+    "LocalPosition",
+    "MavlinkLink",
+    "MocapPose",
+    "StatusText",
+    "SysStatus",
+    "TickRequest",
+    "TlogWriter",
+    "MAV_CMD_COMPONENT_ARM_DISARM",
+    "MAV_CMD_DO_SET_MODE",
+]
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+_TYPE_MASK_ATTITUDE_THRUST = 7  # ignore body roll, pitch and yaw rates
+_MAV_TYPE_ONBOARD_CONTROLLER = 18
+_MAV_AUTOPILOT_INVALID = 8
+_MAV_STATE_ACTIVE = 4
+_GCS_TYPES = {6, 18, 26}  # GCS, onboard controller, gimbal... not vehicles
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT of the vehicle's autopilot."""
+
+    system_id: int
+    component_id: int
+    vehicle_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        """MAV_MODE_FLAG_SAFETY_ARMED (128) is set."""
+        return bool(self.base_mode & 128)
+
+    @property
+    def px4_main_mode(self) -> int:
+        """PX4 main mode from ``custom_mode`` (6 = OFFBOARD)."""
+        return (self.custom_mode >> 16) & 0xFF
+
+    @property
+    def px4_sub_mode(self) -> int:
+        """PX4 sub-mode from ``custom_mode`` (AUTO: 6 = LAND)."""
+        return (self.custom_mode >> 24) & 0xFF
+
+
+@dataclass(frozen=True, slots=True)
+class MocapPose:
+    """ATT_POS_MOCAP, converted to ENU/FLU.  ``capture_time_s`` is on the sender's clock."""
+
+    capture_time_s: float
+    position_m: Vector3
+    attitude: Quaternion
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK: ``command`` (MAV_CMD) answered with ``result`` (MAV_RESULT)."""
+
+    command: int
+    result: int
+
+
+@dataclass(frozen=True, slots=True)
+class TickRequest:
+    """A TIMESYNC request (tc1 = 0) from the vehicle.
+
+    From a lockstep emulator this is the clock edge: simulated time
+    ``time_ns`` has been reached and the emulator waits for the reply.
+    """
+
+    time_ns: int
+
+
+@dataclass(frozen=True, slots=True)
+class LandedState:
+    """EXTENDED_SYS_STATE.landed_state: 1 on ground, 2 in air, 3 taking off, 4 landing."""
+
+    state: int
+
+
+@dataclass(frozen=True, slots=True)
+class SysStatus:
+    """SYS_STATUS health and battery (voltage in V, remaining in %, -1 if unknown)."""
+
+    sensors_health: int
+    battery_voltage_v: float
+    battery_remaining_pct: int
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED, converted to ENU."""
+
+    time_s: float
+    position_m: Vector3
+    velocity_m_s: Vector3
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeReport:
+    """ATTITUDE_QUATERNION, converted to FLU body in ENU."""
+
+    time_s: float
+    attitude: Quaternion
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    """STATUSTEXT from the vehicle."""
+
+    severity: int
+    text: str
+
+
+Event = Heartbeat | MocapPose | CommandAck | TickRequest | LandedState | SysStatus | LocalPosition | AttitudeReport | StatusText
+
+
+@dataclass(slots=True)
+class LinkStats:
+    """Counters of what crossed the link (mutable, owned by one link)."""
+
+    datagrams_received: int = 0
+    packets_received: int = 0
+    packets_sent: int = 0
+    bad_packets: int = 0
+    foreign_packets: int = 0
+
+
+class TlogWriter:
+    """Writes MAVLink packets in the ``.tlog`` format pymavlink reads.
+
+    Parameters
+    ----------
+    stream:
+        A binary file open for writing.
+    timestamp_us:
+        Returns the record's Unix time in microseconds.
+    """
+
+    _HEADER = struct.Struct(">Q")
+
+    def __init__(self, stream: BinaryIO, timestamp_us: Callable[[], int]) -> None:
+        self._stream = stream
+        self._timestamp_us = timestamp_us
+
+    def write(self, packet: bytes) -> None:
+        """Append one packet with the current timestamp."""
+        self._stream.write(self._HEADER.pack(self._timestamp_us()) + packet)
+
+    def close(self) -> None:
+        """Flush and close the file."""
+        self._stream.close()
+
+
+class MavlinkLink:
+    """MAVLink 2 over a :class:`~flight.transport.Transport`, translated to domain events.
+
+    Parameters
+    ----------
+    transport:
+        An already-open transport.
+    system_id, component_id:
+        Our own ids (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
+    tlog:
+        Optional recorder of every packet in and out.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        *,
+        system_id: int = 1,
+        component_id: int = 191,
+        tlog: TlogWriter | None = None,
+    ) -> None:
+        self._transport = transport
+        self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav.robust_parsing = True
+        self._tlog = tlog
+        self._outbox: list[bytes] = []
+        self.stats = LinkStats()
+        self.target_system = 0
+        self.target_component = 0
+
+    # ------------------------------------------------------------------ receive
+    def poll(self, timeout_s: float) -> list[Event]:
+        """Wait up to ``timeout_s`` for one datagram and return its events (maybe none).
+
+        Raises
+        ------
+        LinkTimeout
+            No datagram arrived in time.
+        """
+        data = self._transport.receive(timeout_s)
+        self.stats.datagrams_received += 1
+        try:
+            messages = self._mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises bare MAVError/struct errors on garbage
+            self.stats.bad_packets += 1
+            return []
+        events: list[Event] = []
+        for msg in messages:
+            event = self._translate(msg)
+            if event is not None:
+                events.append(event)
+        return events
+
+    def _translate(self, msg: object) -> Event | None:
+        stats = self.stats
+        msg_id = getattr(msg, "id", -1)
+        if msg_id < 0:
+            stats.bad_packets += 1
+            return None
+        stats.packets_received += 1
+        if self._tlog is not None:
+            self._tlog.write(bytes(msg.get_msgbuf()))  # type: ignore[attr-defined]
+        src_system = msg.get_srcSystem()  # type: ignore[attr-defined]
+        if self.target_system and src_system != self.target_system:
+            stats.foreign_packets += 1
+            return None
+        m = msg  # pymavlink attribute access below; kept in this one function
+        if msg_id == 138:  # ATT_POS_MOCAP
+            return MocapPose(
+                m.time_usec * 1e-6,  # type: ignore[attr-defined]
+                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
+                quaternion_ned_frd_to_enu_flu(tuple(m.q)),  # type: ignore[attr-defined]
+            )
+        if msg_id == 111:  # TIMESYNC
+            if m.tc1 == 0:  # type: ignore[attr-defined]
+                return TickRequest(int(m.ts1))  # type: ignore[attr-defined]
+            return None
+        if msg_id == 0:  # HEARTBEAT
+            if m.type in _GCS_TYPES or m.autopilot == _MAV_AUTOPILOT_INVALID:  # type: ignore[attr-defined]
+                return None
+            if not self.target_system:
+                self.target_system = src_system
+                self.target_component = msg.get_srcComponent()  # type: ignore[attr-defined]
+            return Heartbeat(
+                src_system,
+                msg.get_srcComponent(),  # type: ignore[attr-defined]
+                m.type,  # type: ignore[attr-defined]
+                m.autopilot,  # type: ignore[attr-defined]
+                m.base_mode,  # type: ignore[attr-defined]
+                m.custom_mode,  # type: ignore[attr-defined]
+                m.system_status,  # type: ignore[attr-defined]
+            )
+        if msg_id == 77:  # COMMAND_ACK
+            return CommandAck(m.command, m.result)  # type: ignore[attr-defined]
+        if msg_id == 245:  # EXTENDED_SYS_STATE
+            return LandedState(m.landed_state)  # type: ignore[attr-defined]
+        if msg_id == 1:  # SYS_STATUS
+            return SysStatus(m.onboard_control_sensors_health, m.voltage_battery / 1000.0, m.battery_remaining)  # type: ignore[attr-defined]
+        if msg_id == 32:  # LOCAL_POSITION_NED
+            return LocalPosition(
+                m.time_boot_ms * 1e-3,  # type: ignore[attr-defined]
+                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
+                ned_to_enu((m.vx, m.vy, m.vz)),  # type: ignore[attr-defined]
+            )
+        if msg_id == 31:  # ATTITUDE_QUATERNION
+            q = (m.q1, m.q2, m.q3, m.q4)  # type: ignore[attr-defined]
+            return AttitudeReport(m.time_boot_ms * 1e-3, quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined]
+        if msg_id == 253:  # STATUSTEXT
+            return StatusText(m.severity, str(m.text))  # type: ignore[attr-defined]
+        return None
+
+    # --------------------------------------------------------------------- send
+    def _queue(self, msg: object) -> None:
+        packet = bytes(msg.pack(self._mav))  # type: ignore[attr-defined]
+        self._outbox.append(packet)
+        if self._tlog is not None:
+            self._tlog.write(packet)
+
+    def flush(self) -> None:
+        """Send every queued packet in one datagram."""
+        if self._outbox:
+            self._transport.send(b"".join(self._outbox))
+            self.stats.packets_sent += len(self._outbox)
+            self._outbox.clear()
+
+    def queue_heartbeat(self) -> None:
+        """Our HEARTBEAT as an onboard controller (type 18, autopilot INVALID)."""
+        self._queue(self._mav.heartbeat_encode(_MAV_TYPE_ONBOARD_CONTROLLER, _MAV_AUTOPILOT_INVALID, 0, 0, _MAV_STATE_ACTIVE))
+
+    def queue_attitude_target(self, time_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET with attitude and normalized thrust (type_mask 7).
+
+        The angles are ENU/FLU Z-Y-X Euler angles; they leave as the FRD-in-NED
+        quaternion MAVLink specifies.
+        """
+        q = quaternion_enu_flu_to_ned_frd(quaternion_from_euler(roll_rad, pitch_rad, yaw_rad))
+        self._queue(
+            self._mav.set_attitude_target_encode(
+                int(time_s * 1000.0) & 0xFFFFFFFF,
+                self.target_system,
+                self.target_component,
+                _TYPE_MASK_ATTITUDE_THRUST,
+                q,
+                0.0,
+                0.0,
+                0.0,
+                thrust,
+            )
+        )
+
+    def queue_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+        """COMMAND_LONG to the vehicle's autopilot; ``params`` fills param1.. (rest zero)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self._queue(
+            self._mav.command_long_encode(self.target_system, self.target_component, command, confirmation, *p)
+        )
+
+    def queue_tick_reply(self, time_ns: int) -> None:
+        """Answer a TIMESYNC request (our clock is the vehicle's in lockstep)."""
+        self._queue(self._mav.timesync_encode(time_ns, time_ns))
+
+    def close(self) -> None:
+        """Close the transport."""
+        self._transport.close()
+
+
+def wait_for(link: MavlinkLink, timeout_s: float) -> list[Event]:
+    """Poll once; return no events instead of raising when nothing arrived."""
+    try:
+        return link.poll(timeout_s)
+    except LinkTimeout:
+        return []

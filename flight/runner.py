@@ -1,0 +1,336 @@
+"""Running a mission: build its trajectory, reach the vehicle, fly, write the run directory.
+
+This is the edge where processes and files live (with :mod:`flight.cli`):
+it starts the bundled emulator as a child process when no address is given,
+opens the UDP link, and writes::
+
+    RUN_DIR/mission.yaml   the mission as flown (vehicle and emulator resolved)
+    RUN_DIR/samples.csv    one row per control tick (columns: offboard.SAMPLE_COLUMNS)
+    RUN_DIR/traffic.tlog   every MAVLink packet both ways (pymavlink's mavlogdump.py reads it)
+    RUN_DIR/summary.json   outcome, Tables I-II numbers, events, link counters
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from flight.control import PDController
+from flight.errors import ConfigError, LinkTimeout
+from flight.link import MavlinkLink, TlogWriter
+from flight.metrics import tracking_errors
+from flight.mission import Mission
+from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase
+from flight.trajectory import Trajectory, build, segment_times_from_speed
+from flight.transport import UdpTransport, open_transport
+from flight.waypoints import remove_duplicates, seed_filter_indices
+
+__all__ = ["EmulatorProcess", "RunOptions", "build_trajectory", "fly", "mission_waypoints", "new_run_dir"]
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """How to fly: where, how fast, and where the outputs go.
+
+    Attributes
+    ----------
+    connect:
+        Vehicle address (``udpout:HOST:PORT`` ...); ``None`` starts the bundled emulator.
+    lockstep:
+        Take time from the emulator's lockstep ticks.
+    speed:
+        ``None`` for as fast as possible (lockstep), else a real-time factor.
+    run_dir:
+        Output folder (created).
+    connect_timeout_s:
+        Wall-clock wait for the first HEARTBEAT.
+    """
+
+    connect: str | None = None
+    lockstep: bool = True
+    speed: float | None = None
+    run_dir: Path = Path("logs/run")
+    connect_timeout_s: float = 10.0
+
+
+def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
+    """A fresh timestamped folder name under ``root`` (not created)."""
+    stamp = dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    candidate = root / f"{stamp}-{mission.name}"
+    n = 1
+    while candidate.exists():
+        n += 1
+        candidate = root / f"{stamp}-{mission.name}-{n}"
+    return candidate
+
+
+def mission_waypoints(mission: Mission) -> tuple[np.ndarray, np.ndarray | None]:
+    """The mission's route after its waypoint filter, with per-segment times if it fixes them.
+
+    Returns
+    -------
+    (waypoints, times):
+        ``(M, 3)`` ENU waypoints, and ``(M - 1,)`` segment times (s) or ``None``
+        when the times follow from the average speed.
+    """
+    if mission.route.waypoints_m is None:
+        raise ConfigError(str(mission.source), "route", "planning from a world is not wired into this command yet", "give route.waypoints")
+    raw = np.asarray(mission.route.waypoints_m, dtype=float)
+    spec = mission.trajectory
+    times_raw: np.ndarray | None = None
+    if spec.segment_times_s is not None:
+        times_raw = np.asarray(spec.segment_times_s, dtype=float)
+    elif spec.segment_time_s is not None:
+        times_raw = np.full(len(raw) - 1, spec.segment_time_s)
+    keep = np.arange(len(raw))
+    if mission.filter.method == "seed":
+        keep = seed_filter_indices(raw, mission.filter.epsilon)
+    if times_raw is not None:
+        cumulative = np.concatenate([[0.0], np.cumsum(times_raw)])
+        times = np.diff(cumulative[keep])
+        points = raw[keep]
+        nonzero = np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9
+        # A hover "segment" between equal points keeps its time: it is a wait.
+        return points, np.where(nonzero | (times > 0), times, 0.0)
+    points = remove_duplicates(raw[keep])
+    return points, None
+
+
+def build_trajectory(mission: Mission) -> Trajectory:
+    """The mission trajectory: filtered waypoints, segment times, then the kind's generator."""
+    points, times = mission_waypoints(mission)
+    if len(points) < 2:
+        raise ConfigError(str(mission.source), "route.waypoints", "all waypoints coincide after filtering", "give at least two distinct waypoints")
+    if times is None:
+        assert mission.trajectory.speed_m_s is not None
+        times = segment_times_from_speed(points, mission.trajectory.speed_m_s)
+    try:
+        return build(mission.trajectory.kind, points, times, mission.trajectory.yaw_rad)
+    except ValueError as exc:
+        raise ConfigError(str(mission.source), "trajectory", str(exc), "check the waypoints and times") from exc
+
+
+class EmulatorProcess:
+    """The bundled emulator as a child process on a free loopback port (a context manager)."""
+
+    def __init__(self, args: list[str]) -> None:
+        self._args = args
+        self._proc: subprocess.Popen[str] | None = None
+        self.address = ""
+        self.banner = ""
+
+    @classmethod
+    def for_mission(cls, mission: Mission, *, lockstep: bool, speed: float | None) -> EmulatorProcess:
+        """Emulator options from the mission's ``emulator`` section and vehicle."""
+        em = mission.emulator
+        vehicle_arg = mission.vehicle_ref
+        candidate = (mission.source.parent / vehicle_arg) if not Path(vehicle_arg).is_absolute() else Path(vehicle_arg)
+        if candidate.suffix in (".yaml", ".yml") and candidate.is_file():
+            vehicle_arg = str(candidate.resolve())
+        start = em.start_m
+        if start is None:
+            first = build_trajectory(mission).waypoints_m[0] if mission.route.waypoints_m is not None else (0.0, 0.0, 0.0)
+            start = (float(first[0]), float(first[1]), 0.0)
+        args = [
+            "--listen", "127.0.0.1:0",
+            "--vehicle", vehicle_arg,
+            "--physics-rate", repr(em.physics_rate_hz),
+            "--mocap-rate", repr(em.mocap.rate_hz),
+            "--mocap-noise", repr(em.mocap.position_noise_m),
+            "--mocap-attitude-noise", repr(em.mocap.attitude_noise_rad),
+            "--mocap-latency", repr(em.mocap.latency_s),
+            "--dropout-probability", repr(em.mocap.dropout_probability),
+            "--dropout-mean", repr(em.mocap.dropout_mean_s),
+            "--seed", str(em.seed),
+            "--start", ",".join(repr(float(v)) for v in start),
+            "--setpoint-timeout", repr(em.setpoint_timeout_s),
+        ]
+        if mission.vehicle.name != "" and em.true_mass_kg is not None:
+            args += ["--mass", repr(em.true_mass_kg)]
+        for start_s, duration_s in em.mocap.scheduled_dropouts:
+            args += ["--dropout", f"{start_s!r}:{duration_s!r}"]
+        if lockstep:
+            args += ["--lockstep", "--speed", "max" if speed is None else repr(speed)]
+        else:
+            args += ["--speed", repr(speed or 1.0)]
+        return cls(args)
+
+    @property
+    def args(self) -> list[str]:
+        """Command-line options passed to ``sim-vehicle``."""
+        return list(self._args)
+
+    def __enter__(self) -> EmulatorProcess:
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "sim_vehicle", *self._args],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        assert self._proc.stdout is not None
+        line = self._proc.stdout.readline()
+        if "listening on" not in line:
+            self._proc.wait(timeout=10)
+            err = self._proc.stderr.read() if self._proc.stderr else ""
+            raise ConfigError("emulator", "", f"the bundled emulator did not start: {err.strip() or line.strip()}", "check the mission's emulator section")
+        self.banner = line.strip()
+        self.address = line.split("listening on ", 1)[1].split()[0]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._proc is None:
+            return
+        self._proc.terminate()
+        try:
+            self._proc.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.communicate()
+
+
+def _controller(mission: Mission) -> PDController:
+    v = mission.vehicle
+    return PDController(
+        mission.controller.gains,
+        mass_kg=v.mass_kg,
+        max_thrust_n=v.max_thrust_n,
+        max_tilt_rad=math.radians(v.limits.max_tilt_deg),
+    )
+
+
+def fly(
+    mission: Mission,
+    options: RunOptions,
+    *,
+    on_tick: Callable[[Phase, float, float, float], None] | None = None,
+    on_flight: Callable[[OffboardFlight], None] | None = None,
+) -> dict[str, Any]:
+    """Fly ``mission`` and write its run directory; returns the summary (also in summary.json).
+
+    ``on_flight`` receives the flight object before it starts (the CLI uses
+    it to route Ctrl-C to :attr:`OffboardFlight.interrupt_requested`).
+
+    Raises
+    ------
+    ConfigError
+        The mission cannot be flown as written.
+    LinkTimeout
+        Nothing answered at the address.
+    """
+    trajectory = build_trajectory(mission)
+    run_dir = options.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    emulator: EmulatorProcess | None = None
+    if options.connect is None:
+        emulator = EmulatorProcess.for_mission(mission, lockstep=options.lockstep, speed=options.speed)
+    _write_mission(run_dir, mission, emulator)
+    wall_origin_us = int(time.time() * 1e6)
+    with open(run_dir / "traffic.tlog", "wb") as tlog_file:
+        if emulator is not None:
+            with emulator:
+                transport = UdpTransport.connect(*_host_port(emulator.address))
+                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight)
+        else:
+            assert options.connect is not None
+            transport = open_transport(options.connect)
+            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight)
+    return _write_results(run_dir, mission, trajectory, result)
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    host, _, port = address.rpartition(":")
+    return host, int(port)
+
+
+def _fly_over(
+    mission: Mission, trajectory: Trajectory, transport: UdpTransport, options: RunOptions, tlog_file: Any,
+    wall_origin_us: int, on_tick: Callable[[Phase, float, float, float], None] | None,
+    on_flight: Callable[[OffboardFlight], None] | None,
+) -> FlightResult:
+    speed = options.speed or 1.0
+    wall_start = time.monotonic()
+
+    def clock() -> float:
+        return (time.monotonic() - wall_start) * speed
+
+    flight: OffboardFlight | None = None
+
+    def stamp() -> int:
+        # Lockstep records carry simulated time on the wall clock's epoch.
+        now = flight._now if (flight is not None and options.lockstep) else time.monotonic() - wall_start  # noqa: SLF001
+        return wall_origin_us + int(now * 1e6)
+
+    link = MavlinkLink(transport, tlog=TlogWriter(tlog_file, stamp))
+    config = FlightConfig(
+        pose_timeout_s=mission.pose_timeout_s,
+        hold_s=mission.hold_s,
+        takeoff_speed_m_s=mission.takeoff_speed_m_s,
+        land_speed_m_s=mission.land_speed_m_s,
+        expected_pose_rate_hz=mission.emulator.mocap.rate_hz,
+        connect_timeout_s=options.connect_timeout_s,
+    )
+    flight = OffboardFlight(link, trajectory, _controller(mission), mission.vehicle, config,
+                            lockstep=options.lockstep, clock=clock, on_tick=on_tick)
+    if on_flight is not None:
+        on_flight(flight)
+    try:
+        result = flight.run()
+    finally:
+        link.close()
+    stats = link.stats
+    result.events.append((round(result.sim_time_s, 6), f"link: {stats.packets_received} packets in, {stats.packets_sent} out, "
+                                                   f"{stats.bad_packets} bad, {stats.foreign_packets} foreign"))
+    result.link_stats = dataclasses.asdict(stats)
+    return result
+
+
+def _write_mission(run_dir: Path, mission: Mission, emulator: EmulatorProcess | None) -> None:
+    flown = dict(mission.raw)
+    flown["name"] = mission.name
+    flown["vehicle"] = mission.vehicle_ref
+    doc = {"mission": flown, "source": str(mission.source), "vehicle_profile": dataclasses.asdict(mission.vehicle)}
+    if emulator is not None:
+        doc["emulator_args"] = emulator.args
+    (run_dir / "mission.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+
+
+def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, result: FlightResult) -> dict[str, Any]:
+    samples = result.samples
+    header = ",".join(SAMPLE_COLUMNS)
+    np.savetxt(run_dir / "samples.csv", samples.reshape(-1, len(SAMPLE_COLUMNS)), delimiter=",", header=header, comments="", fmt="%.9g")
+    errors = tracking_errors(samples.reshape(-1, len(SAMPLE_COLUMNS)), SAMPLE_COLUMNS)
+    duration = float(samples[-1, 0] - samples[0, 0]) if len(samples) else 0.0
+    summary: dict[str, Any] = {
+        "mission": mission.name,
+        "completed": result.outcome.completed,
+        "outcome": result.outcome.name,
+        "outcome_message": result.outcome.value,
+        "trajectory_kind": trajectory.kind,
+        "trajectory_duration_s": float(trajectory.duration_s),
+        "vehicle": mission.vehicle.name,
+        "duration_s": duration,
+        "samples": int(len(samples)),
+        "tracked_samples": errors["samples"],
+        "wall_time_s": result.wall_time_s,
+        "position_error": errors["position_error"],
+        "velocity_error": errors["velocity_error"],
+        "events": [{"t_s": t, "event": text} for t, text in result.events],
+        "link": result.link_stats,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary
+
+
+def connect_error_message(exc: LinkTimeout, address: str) -> str:
+    """Words for a vehicle that never answered."""
+    return f"nothing answered at {address}: {exc}. Is the vehicle (or sim-vehicle) running and listening there?"

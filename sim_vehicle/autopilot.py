@@ -1,0 +1,243 @@
+"""The emulator's autopilot: PX4's offboard conventions as a pure state machine.
+
+No sockets and no clock: the server (:mod:`sim_vehicle.server`) feeds it
+commands and setpoints with their simulated arrival time and asks it, every
+tick, what the onboard attitude loop should hold.
+
+Behaviour copied from PX4 (see ``shared/mavlink-facts.md`` sections 1-2):
+
+* modes by ``custom_mode = main << 16 | sub << 24``; boots in POSCTL (main 3);
+* OFFBOARD (main 6) is entered only while attitude setpoints are streaming
+  (the last one younger than ``offboard_loss_timeout_s``) and answered
+  TEMPORARILY_REJECTED otherwise; the same rule holds for arming in OFFBOARD;
+* SET_ATTITUDE_TARGET is honoured by ``type_mask``: bit 128 clear selects the
+  attitude path; bit 64 (THROTTLE_IGNORE) set makes it no proof of life;
+  only the OFFBOARD mode lets it reach the attitude loop;
+* setpoint loss in OFFBOARD for ``offboard_loss_timeout_s`` (PX4's
+  ``COM_OF_LOSS_T``) starts the failsafe: level attitude, hold yaw, descend at
+  ``failsafe_descent_m_s``, land, disarm;
+* AUTO.LAND (main 4, sub 6) does the same descent on request;
+* disarm in the air is refused unless forced (param2 = 21196); a landed vehicle
+  disarms itself after ``auto_disarm_s`` (PX4's ``COM_DISARM_LAND``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_euler
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
+from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
+
+__all__ = ["AutopilotConfig", "Px4Autopilot", "MAV_RESULT"]
+
+MAV_RESULT = {"ACCEPTED": 0, "TEMPORARILY_REJECTED": 1, "DENIED": 2, "UNSUPPORTED": 3, "FAILED": 4}
+
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
+SUB_AUTO_LOITER, SUB_AUTO_LAND = 3, 6
+_FORCE_MAGIC = 21196
+_HOLD_MODES = {MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_STABILIZED, MAIN_ACRO}
+
+LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """PX4 parameters the emulator honours.
+
+    Attributes
+    ----------
+    offboard_loss_timeout_s:
+        ``COM_OF_LOSS_T``: setpoint age that ends OFFBOARD, s.
+    failsafe_descent_m_s:
+        Descent speed of the failsafe and of AUTO.LAND, m/s.
+    auto_disarm_s:
+        ``COM_DISARM_LAND``: time on the ground after a flight before disarming, s.
+    preflight_disarm_s:
+        ``COM_DISARM_PRFLT``: armed on the ground without taking off, s.
+    """
+
+    offboard_loss_timeout_s: float = 1.0
+    failsafe_descent_m_s: float = 0.5
+    auto_disarm_s: float = 2.0
+    preflight_disarm_s: float = 10.0
+
+
+class Px4Autopilot:
+    """Modes, arming, setpoint handling and failsafes of a PX4 multicopter (mutable)."""
+
+    def __init__(self, profile: VehicleProfile, config: AutopilotConfig | None = None) -> None:
+        self._profile = profile
+        self.config = config or AutopilotConfig()
+        self.armed = False
+        self.main_mode = MAIN_POSCTL
+        self.sub_mode = 0
+        self.failsafe = False
+        self.landed_state = LANDED_ON_GROUND
+        self._setpoint: AttitudeSetpoint | None = None
+        self._setpoint_time_s = -math.inf
+        self._armed_time_s = 0.0
+        self._ground_since_s: float | None = None
+        self._has_flown = False
+        self._hold_yaw_rad = 0.0
+        self.events: list[tuple[float, str]] = []
+        self.setpoints_received = 0
+        self.setpoints_ignored = 0
+
+    # --------------------------------------------------------------- heartbeat
+    @property
+    def custom_mode(self) -> int:
+        """PX4 ``custom_mode`` of the HEARTBEAT."""
+        return (self.main_mode << 16) | (self.sub_mode << 24)
+
+    @property
+    def base_mode(self) -> int:
+        """HEARTBEAT ``base_mode``: custom-mode enabled, armed, and the control flags of the mode."""
+        mode = 1 | 16  # CUSTOM_MODE_ENABLED | STABILIZE_ENABLED
+        if self.main_mode in (MAIN_AUTO, MAIN_OFFBOARD):
+            mode |= 4 | 8  # GUIDED | AUTO
+        if self.armed:
+            mode |= 128
+        return mode
+
+    @property
+    def system_status(self) -> int:
+        """MAV_STATE: 3 STANDBY, 4 ACTIVE, 5 CRITICAL (armed in failsafe)."""
+        if not self.armed:
+            return 3
+        return 5 if self.failsafe else 4
+
+    def offboard_signal_ok(self, time_s: float) -> bool:
+        """Whether the attitude-setpoint stream is alive (PX4's offboardCheck)."""
+        return time_s - self._setpoint_time_s < self.config.offboard_loss_timeout_s
+
+    def _event(self, time_s: float, text: str) -> None:
+        self.events.append((time_s, text))
+
+    # ------------------------------------------------------------------ inputs
+    def on_attitude_target(self, time_s: float, type_mask: int, attitude: Quaternion, thrust: float) -> None:
+        """A SET_ATTITUDE_TARGET arrived (attitude already converted to FLU in ENU)."""
+        if type_mask & 128 or type_mask & 64:
+            # Rate-only or thrust-less setpoints: not modelled; since PX4 PR 27627 a
+            # thrust-less setpoint is no proof of life either.
+            self.setpoints_ignored += 1
+            return
+        norm = math.sqrt(sum(c * c for c in attitude))
+        if not math.isfinite(norm) or norm < 1e-6 or not math.isfinite(thrust):
+            self.setpoints_ignored += 1
+            return
+        self.setpoints_received += 1
+        self._setpoint = AttitudeSetpoint(attitude, min(max(thrust, 0.0), 1.0))
+        self._setpoint_time_s = time_s
+
+    def on_command(self, time_s: float, command: int, params: tuple[float, ...]) -> int:
+        """A COMMAND_LONG arrived; returns the MAV_RESULT to acknowledge with."""
+        if command == 400:  # MAV_CMD_COMPONENT_ARM_DISARM
+            return self._arm_disarm(time_s, params)
+        if command == 176:  # MAV_CMD_DO_SET_MODE
+            return self._set_mode(time_s, params)
+        if command in (511, 512, 520):  # message interval / request message: accepted, rates fixed
+            return MAV_RESULT["ACCEPTED"]
+        return MAV_RESULT["UNSUPPORTED"]
+
+    def _arm_disarm(self, time_s: float, params: tuple[float, ...]) -> int:
+        arm, force = params[0], params[1] == _FORCE_MAGIC
+        if arm == 1.0:
+            if self.armed:
+                return MAV_RESULT["ACCEPTED"]
+            if self.main_mode == MAIN_OFFBOARD and not self.offboard_signal_ok(time_s):
+                self._event(time_s, "arming denied: no offboard signal")
+                return MAV_RESULT["TEMPORARILY_REJECTED"]
+            self.armed, self.failsafe = True, False
+            self._armed_time_s = time_s
+            self._has_flown = False
+            self._ground_since_s = None
+            self._event(time_s, "armed")
+            return MAV_RESULT["ACCEPTED"]
+        if arm == 0.0:
+            if not self.armed:
+                return MAV_RESULT["ACCEPTED"]
+            if self.landed_state != LANDED_ON_GROUND and not force:
+                self._event(time_s, "disarm denied: not landed")
+                return MAV_RESULT["TEMPORARILY_REJECTED"]
+            self._disarm(time_s, "disarmed by command")
+            return MAV_RESULT["ACCEPTED"]
+        return MAV_RESULT["DENIED"]
+
+    def _set_mode(self, time_s: float, params: tuple[float, ...]) -> int:
+        base, main, sub = int(params[0]), int(params[1]), int(params[2])
+        if not base & 1:
+            return MAV_RESULT["UNSUPPORTED"]
+        if main == MAIN_OFFBOARD:
+            if not self.offboard_signal_ok(time_s):
+                self._event(time_s, "OFFBOARD rejected: no setpoint stream")
+                return MAV_RESULT["TEMPORARILY_REJECTED"]
+            self.main_mode, self.sub_mode, self.failsafe = MAIN_OFFBOARD, 0, False
+        elif main == MAIN_AUTO and sub in (SUB_AUTO_LAND, SUB_AUTO_LOITER):
+            self.main_mode, self.sub_mode = MAIN_AUTO, sub
+        elif main in _HOLD_MODES:
+            self.main_mode, self.sub_mode = main, 0
+        else:
+            return MAV_RESULT["UNSUPPORTED"]
+        self._event(time_s, f"mode {main}.{self.sub_mode}")
+        return MAV_RESULT["ACCEPTED"]
+
+    def _disarm(self, time_s: float, why: str) -> None:
+        self.armed = False
+        self.failsafe = False
+        self._event(time_s, why)
+
+    # ----------------------------------------------------------------- control
+    def control(self, time_s: float, state: RigidBodyState) -> AttitudeSetpoint | None:
+        """What the onboard attitude loop holds now; ``None`` means motors off."""
+        self._update_landed(time_s, state)
+        if not self.armed:
+            self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+            return None
+        if self.main_mode == MAIN_OFFBOARD and not self.failsafe:
+            if self.offboard_signal_ok(time_s) and self._setpoint is not None:
+                self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+                return self._setpoint
+            self.failsafe = True
+            self._event(time_s, "failsafe: offboard setpoints lost, descending to land")
+        if self.failsafe or (self.main_mode == MAIN_AUTO and self.sub_mode == SUB_AUTO_LAND):
+            return self._descend(state)
+        return self._hold_altitude(state)
+
+    def _vertical(self, state: RigidBodyState, climb_m_s: float) -> AttitudeSetpoint:
+        # Level attitude at the held yaw; thrust from a velocity loop on the true state
+        # (the real autopilot uses its own estimator, which the emulator has no need of).
+        accel = 3.0 * (climb_m_s - state.velocity_m_s[2])
+        thrust_n = self._profile.mass_kg * (GRAVITY_M_S2 + accel)
+        level = quaternion_from_euler(0.0, 0.0, self._hold_yaw_rad)
+        return AttitudeSetpoint(level, self._profile.normalized_thrust(thrust_n))
+
+    def _descend(self, state: RigidBodyState) -> AttitudeSetpoint:
+        if state.on_ground:
+            return AttitudeSetpoint(quaternion_from_euler(0.0, 0.0, self._hold_yaw_rad), 0.0)
+        return self._vertical(state, -self.config.failsafe_descent_m_s)
+
+    def _hold_altitude(self, state: RigidBodyState) -> AttitudeSetpoint:
+        if state.on_ground and not self._has_flown:
+            return AttitudeSetpoint(quaternion_from_euler(0.0, 0.0, self._hold_yaw_rad), 0.0)
+        return self._vertical(state, 0.0)
+
+    def _update_landed(self, time_s: float, state: RigidBodyState) -> None:
+        descending = self.failsafe or (self.main_mode == MAIN_AUTO and self.sub_mode == SUB_AUTO_LAND)
+        if state.on_ground:
+            self.landed_state = LANDED_ON_GROUND
+            if self._ground_since_s is None:
+                self._ground_since_s = time_s
+        else:
+            self._ground_since_s = None
+            self._has_flown = self._has_flown or (self.armed and state.position_m[2] > 0.05)
+            self.landed_state = LANDED_LANDING if descending else LANDED_IN_AIR
+        if self.armed and self._ground_since_s is not None:
+            on_ground_s = time_s - self._ground_since_s
+            if self._has_flown and on_ground_s >= self.config.auto_disarm_s:
+                self._disarm(time_s, "auto-disarm: landed")
+                if self.main_mode == MAIN_OFFBOARD or descending:
+                    self.failsafe = False
+            elif not self._has_flown and time_s - self._armed_time_s >= self.config.preflight_disarm_s:
+                self._disarm(time_s, "auto-disarm: no takeoff after arming")

@@ -1,0 +1,169 @@
+"""``sim-vehicle``: run the bundled quadrotor emulator as a MAVLink endpoint over UDP."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+from collections.abc import Sequence
+from types import FrameType
+
+from flight.errors import ConfigError
+from flight.transport import UdpTransport, parse_address
+from flight.vehicle import bundled_vehicle_names, load_vehicle
+from sim_vehicle.autopilot import AutopilotConfig
+from sim_vehicle.mocap import MocapConfig
+from sim_vehicle.server import EmulatorConfig, EmulatorServer
+
+__all__ = ["build_parser", "main"]
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got '{text}'") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got '{text}'")
+    return values  # type: ignore[return-value]
+
+
+def _window(text: str) -> tuple[float, float]:
+    start, _, duration = text.partition(":")
+    try:
+        window = (float(start), float(duration))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:DURATION in seconds, got '{text}'") from None
+    if window[0] < 0 or window[1] <= 0:
+        raise argparse.ArgumentTypeError(f"dropout window needs START >= 0 and DURATION > 0, got '{text}'")
+    return window
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sim-vehicle`` argument parser (every option documented in ``--help``)."""
+    parser = argparse.ArgumentParser(
+        prog="sim-vehicle",
+        description=(
+            "Quadrotor emulator speaking MAVLink 2 over UDP with PX4 conventions: HEARTBEAT, "
+            "arming and OFFBOARD over COMMAND_LONG, SET_ATTITUDE_TARGET (attitude + normalized thrust), "
+            "a setpoint-loss failsafe, autopilot telemetry, and motion-capture poses (ATT_POS_MOCAP) "
+            "with noise, latency and dropouts. It serves the first MAVLink peer that talks to it."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--listen", default="127.0.0.1:14540", metavar="HOST:PORT",
+                        help="UDP address to listen on (port 0 picks a free port; the chosen one is printed)")
+    parser.add_argument("--vehicle", default="nano", metavar="NAME|FILE",
+                        help=f"vehicle profile: one of {', '.join(bundled_vehicle_names())} or a YAML file")
+    parser.add_argument("--mass", type=float, default=None, metavar="KG",
+                        help="true mass of the emulated vehicle, if it differs from the profile's")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="lockstep mode: the emulator is the time master and waits for the peer's TIMESYNC "
+                             "reply after every tick (otherwise: real time)")
+    parser.add_argument("--speed", default="1", metavar="FACTOR|max",
+                        help="real-time factor; 'max' (lockstep only) runs as fast as the peer answers")
+    parser.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
+                        help="longest wall-clock wait for the peer's reply to one lockstep tick")
+    parser.add_argument("--physics-rate", type=float, default=1000.0, metavar="HZ",
+                        help="fixed integration rate (>= 500, a whole multiple of the mocap rate)")
+    parser.add_argument("--mocap-rate", type=float, default=100.0, metavar="HZ",
+                        help="ATT_POS_MOCAP rate (1-500); also the communication tick rate")
+    parser.add_argument("--mocap-noise", type=float, default=0.002, metavar="M",
+                        help="position noise, standard deviation per axis")
+    parser.add_argument("--mocap-attitude-noise", type=float, default=0.002, metavar="RAD",
+                        help="attitude noise, standard deviation")
+    parser.add_argument("--mocap-latency", type=float, default=0.010, metavar="S",
+                        help="delay between capture and delivery of a pose")
+    parser.add_argument("--dropout-probability", type=float, default=0.0, metavar="P",
+                        help="chance per pose that a random dropout burst starts")
+    parser.add_argument("--dropout-mean", type=float, default=0.1, metavar="S",
+                        help="mean length of a random dropout burst")
+    parser.add_argument("--dropout", type=_window, action="append", default=[], metavar="START:DURATION",
+                        help="scheduled pose dropout window in simulated seconds (repeatable), e.g. 28:0.4")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (same seed, same run)")
+    parser.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
+                        help="initial ENU position of the vehicle, m")
+    parser.add_argument("--start-yaw", type=float, default=0.0, metavar="RAD", help="initial ENU yaw")
+    parser.add_argument("--setpoint-timeout", type=float, default=1.0, metavar="S",
+                        help="COM_OF_LOSS_T: setpoint age that ends OFFBOARD and starts the land failsafe")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after this much simulated time (default: run until stopped)")
+    parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``sim-vehicle``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="sim-vehicle: %(levelname)s %(message)s")
+    try:
+        mode, host, port = parse_address(args.listen, source="--listen")
+        vehicle = load_vehicle(args.vehicle)
+        if args.mass is not None:
+            if not args.mass > 0:
+                raise ConfigError("--mass", "mass", f"must be > 0, got {args.mass}", "give the true mass in kg")
+            vehicle = vehicle.with_mass(args.mass)
+        speed: float | None
+        if args.speed == "max":
+            if not args.lockstep:
+                raise ConfigError("--speed", "speed", "'max' needs --lockstep", "add --lockstep or give a factor")
+            speed = None
+        else:
+            try:
+                speed = float(args.speed)
+            except ValueError:
+                raise ConfigError("--speed", "speed", f"'{args.speed}' is not a number", "give e.g. 1 or max") from None
+            if not speed > 0:
+                raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give e.g. 1")
+        mocap = MocapConfig(
+            rate_hz=args.mocap_rate,
+            position_noise_m=args.mocap_noise,
+            attitude_noise_rad=args.mocap_attitude_noise,
+            latency_s=args.mocap_latency,
+            dropout_probability=args.dropout_probability,
+            dropout_mean_s=args.dropout_mean,
+            scheduled_dropouts=tuple(args.dropout),
+        )
+        config = EmulatorConfig(
+            vehicle=vehicle,
+            physics_rate_hz=args.physics_rate,
+            mocap=mocap,
+            autopilot=AutopilotConfig(offboard_loss_timeout_s=args.setpoint_timeout),
+            seed=args.seed,
+            start_position_m=args.start,
+            start_yaw_rad=args.start_yaw,
+        )
+        config.steps_per_tick  # validates the rates  # noqa: B018
+    except (ConfigError, ValueError) as exc:
+        print(f"sim-vehicle: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        transport = UdpTransport.listen(host, port, keep_first_peer=True)
+    except OSError as exc:
+        print(f"sim-vehicle: error: cannot listen on {args.listen}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    server = EmulatorServer(
+        transport, config, lockstep=args.lockstep, speed=speed,
+        lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration,
+    )
+
+    def stop(signum: int, frame: FrameType | None) -> None:
+        server.stop_requested = True
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    bound_host, bound_port = transport.local_address
+    print(f"sim-vehicle listening on {bound_host}:{bound_port} ({'lockstep' if args.lockstep else 'real time'}, "
+          f"vehicle {vehicle.name}, {vehicle.mass_kg} kg)", flush=True)
+    del mode
+    try:
+        stats = server.run()
+    finally:
+        transport.close()
+    print(f"sim-vehicle stopped at t={server.sim.time_s:.3f} s: {stats.ticks} ticks, {stats.poses_sent} poses, "
+          f"{stats.packets_received} packets in, {stats.bad_packets} bad, {stats.lockstep_timeouts} lockstep timeouts",
+          flush=True)
+    return 0
