@@ -79,6 +79,8 @@ class NumpyQuadrotor:
         self.kr = np.array(g.rate_p_1_s)
         self.kd = np.array(g.rate_d)
         self.rate_max = np.array(g.max_rate_rad_s)
+        self.yaw_w = g.yaw_weight
+        self.ka[2] /= self.yaw_w
 
     def _wrench(self, f: np.ndarray) -> tuple[float, np.ndarray]:
         w = self.alloc @ f
@@ -92,6 +94,23 @@ class NumpyQuadrotor:
         wdot = (torque - np.cross(w, self.j * w)) / self.j
         return np.concatenate((v, acc, qdot, wdot))
 
+    def _tilt_priority_target(self, q: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """PX4 AttitudeControl::update: full tilt correction, yaw_weight of the yaw."""
+        ez, ez_d = _rotation(q)[:, 2], _rotation(s)[:, 2]
+        red = np.concatenate(([1.0 + ez @ ez_d], np.cross(ez, ez_d)))
+        n = np.linalg.norm(red)
+        if n < 1e-9 or abs(red[1] / n) > 1 - 1e-5 or abs(red[2] / n) > 1 - 1e-5:
+            return s
+        red = _quat_mul(red / n, q)
+        mix = _quat_mul(red * np.array([1, -1, -1, -1]), s)
+        if mix[0] < 0:
+            mix = -mix
+        w, z = np.clip(mix[[0, 3]], -1.0, 1.0)
+        yaw = np.array(
+            [math.cos(self.yaw_w * math.acos(w)), 0, 0, math.sin(self.yaw_w * math.asin(z))]
+        )
+        return _quat_mul(red, yaw)
+
     def _mix(self, thrust: float, torque: np.ndarray) -> np.ndarray:
         rp = self.alloc_inv[:, 1:3] @ torque[:2]
         spread = rp.max() - rp.min()
@@ -104,7 +123,8 @@ class NumpyQuadrotor:
         room = np.where(dy > 0, np.maximum(self.f_max - u, 0.0), np.maximum(u, 0.0))
         nz = dy != 0
         g = min(1.0, float(np.min(room[nz] / np.abs(dy[nz])))) if nz.any() else 1.0
-        return np.clip(u + g * dy, 0.0, self.f_max)
+        commands: np.ndarray = np.clip(u + g * dy, 0.0, self.f_max)
+        return commands
 
     def advance(
         self, state: RigidBodyState, setpoint: AttitudeSetpoint | None, duration_s: float
@@ -130,8 +150,10 @@ class NumpyQuadrotor:
             if setpoint is not None:
                 q, w = x[6:10], x[10:13]
                 alpha = np.zeros(3) if grounded else self._derivative(x, thrust0, torque0)[10:13]
-                e = _quat_mul(q * np.array([1, -1, -1, -1]), s)
-                rate_sp = 2.0 * np.sign(e[0] if e[0] != 0 else 1.0) * self.ka * e[1:]
+                e = _quat_mul(q * np.array([1, -1, -1, -1]), self._tilt_priority_target(q, s))
+                if e[0] < 0:
+                    e = -e
+                rate_sp = 2.0 * self.ka * e[1:]
                 rate_sp += yaw_rate * _rotation(q).T @ np.array([0.0, 0.0, 1.0])
                 rate_sp = np.clip(rate_sp, -self.rate_max, self.rate_max)
                 torque_cmd = self.j * (self.kr * (rate_sp - w) - self.kd * alpha)
@@ -168,7 +190,7 @@ class NumpyQuadrotor:
         return RigidBodyState(
             (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8], v[9]),
             (v[10], v[11], v[12]), tuple(f.tolist()), grounded,
-        )  # type: ignore[arg-type]  # fmt: skip
+        )  # fmt: skip
 
 
 def _setpoints(profile: VehicleProfile, n: int) -> list[AttitudeSetpoint]:

@@ -2,9 +2,11 @@
 
 Cascade, run at the physics rate with the command held over each step:
 
-1. attitude loop: quaternion error ``q_e = conj(q) * q_sp`` (body frame), rate setpoint
-   ``w_sp = 2 K_a sign(q_e.w) vec(q_e)`` plus an optional yaw-rate feed-forward,
-   clipped per axis to the maximum rates (PX4 ``MC_*RATE_MAX``);
+1. attitude loop: PX4's tilt-priority target ``q_t`` (the setpoint's thrust axis in
+   full, only ``yaw_weight`` of its yaw), quaternion error ``q_e = conj(q) * q_t``
+   (body frame), rate setpoint ``w_sp = 2 K_a sign(q_e.w) vec(q_e)`` (yaw gain divided
+   by ``yaw_weight``) plus an optional yaw-rate feed-forward, clipped per axis to the
+   maximum rates (PX4 ``MC_*RATE_MAX``);
 2. rate loop: angular acceleration ``K_r (w_sp - w) - K_d dw/dt``, times the inertia,
    gives the body torque the mixer (:mod:`sim_vehicle.motors`) is asked for.
 
@@ -88,13 +90,21 @@ class AttitudeGains:
         Commanded angular acceleration per unit of measured angular acceleration
         (dimensionless; subtracted).
     max_rate_rad_s:
-        Largest rate setpoint, rad/s.
+        Largest rate setpoint, rad/s (PX4 ``MC_ROLLRATE_MAX`` ... defaults).
+    yaw_weight:
+        Share of a yaw error corrected together with the tilt, ``(0, 1]`` (PX4
+        ``MC_YAW_WEIGHT``); the rest waits until the tilt is right.
     """
 
     attitude_p_1_s: Vector3
     rate_p_1_s: Vector3
     rate_d: Vector3
     max_rate_rad_s: Vector3 = _DEFAULT_MAX_RATE_RAD_S
+    yaw_weight: float = 0.4
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.yaw_weight <= 1.0:
+            raise ValueError(f"yaw_weight must be in (0, 1], got {self.yaw_weight}")
 
     @classmethod
     def for_profile(cls, profile: VehicleProfile, *, yaw_time_factor: float = 3.0) -> AttitudeGains:
@@ -112,11 +122,30 @@ class AttitudeGains:
         )
 
     def as_array(self) -> np.ndarray:
-        """The 12 gains as the float64 array the kernels take: K_a, K_r, K_d, max rate (x, y, z each)."""
+        """The float64 array the kernels take: K_a, K_r, K_d, max rate (x, y, z each), yaw weight."""
         return np.array(
-            (*self.attitude_p_1_s, *self.rate_p_1_s, *self.rate_d, *self.max_rate_rad_s),
+            (
+                *self.attitude_p_1_s,
+                *self.rate_p_1_s,
+                *self.rate_d,
+                *self.max_rate_rad_s,
+                self.yaw_weight,
+            ),
             dtype=np.float64,
         )
+
+
+@njit(cache=True)
+def _multiply(
+    aw: float, ax: float, ay: float, az: float, bw: float, bx: float, by: float, bz: float
+) -> tuple[float, float, float, float]:
+    """Hamilton product ``a * b``."""
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
 
 
 @njit(cache=True)
@@ -136,23 +165,52 @@ def rate_setpoint(
 
     Both quaternions are body FLU -> world ENU, ``(w, x, y, z)``.  ``yaw_rate_rad_s``
     is a world-z rate feed-forward (0 for none).  ``gains`` is
-    :meth:`AttitudeGains.as_array`.
+    :meth:`AttitudeGains.as_array`.  Follows PX4's ``AttitudeControl::update``: the
+    thrust-axis (tilt) correction is taken in full and only a ``yaw_weight`` share of
+    the yaw correction is mixed in, so a large yaw error never bends the path of
+    the tilt; the yaw gain is divided by ``yaw_weight`` so small errors see ``K_a``.
     """
-    # q_e = conj(q) * s: the rotation from the current body to the desired one, in body axes.
-    ew = qw * sw + qx * sx + qy * sy + qz * sz
-    ex = qw * sx - qx * sw - qy * sz + qz * sy
-    ey = qw * sy + qx * sz - qy * sw - qz * sx
-    ez = qw * sz - qx * sy + qy * sx - qz * sw
+    # Body +z of the vehicle and of the setpoint, in the world: third columns of R.
+    zx = 2.0 * (qx * qz + qw * qy)
+    zy = 2.0 * (qy * qz - qw * qx)
+    zz = 1.0 - 2.0 * (qx * qx + qy * qy)
+    dx = 2.0 * (sx * sz + sw * sy)
+    dy = 2.0 * (sy * sz - sw * sx)
+    dz = 1.0 - 2.0 * (sx * sx + sy * sy)
+    # Shortest world-frame rotation taking the thrust axis z to d (half-way quaternion).
+    rw = 1.0 + zx * dx + zy * dy + zz * dz
+    rx = zy * dz - zz * dy
+    ry = zz * dx - zx * dz
+    rz = zx * dy - zy * dx
+    n = math.sqrt(rw * rw + rx * rx + ry * ry + rz * rz)
+    yaw_weight = gains[12]
+    if n < 1e-9 or abs(rx / n) > 1.0 - 1e-5 or abs(ry / n) > 1.0 - 1e-5:
+        # Thrust axis (nearly) upside down relative to the setpoint: full attitude control.
+        tw, tx, ty, tz = sw, sx, sy, sz
+    else:
+        # Reduced setpoint: the vehicle tilted onto the desired thrust axis, yaw unchanged.
+        rw, rx, ry, rz = _multiply(rw / n, rx / n, ry / n, rz / n, qw, qx, qy, qz)
+        # The remaining rotation to the full setpoint is a pure yaw about the reduced body z.
+        mw, _, _, mz = _multiply(rw, -rx, -ry, -rz, sw, sx, sy, sz)
+        if mw < 0.0:
+            mw, mz = -mw, -mz
+        mw = min(max(mw, -1.0), 1.0)
+        mz = min(max(mz, -1.0), 1.0)
+        half_w = yaw_weight * math.acos(mw)
+        half_z = yaw_weight * math.asin(mz)
+        tw, tx, ty, tz = _multiply(rw, rx, ry, rz, math.cos(half_w), 0.0, 0.0, math.sin(half_z))
+    # q_e = conj(q) * t: the rotation from the current body to the target, in body axes.
+    ew, ex, ey, ez = _multiply(qw, -qx, -qy, -qz, tw, tx, ty, tz)
     # The shorter way round: q and -q are the same attitude.
     k = 2.0 if ew >= 0.0 else -2.0
     wx = k * gains[0] * ex
     wy = k * gains[1] * ey
-    wz = k * gains[2] * ez
+    wz = k * gains[2] / yaw_weight * ez
     if yaw_rate_rad_s != 0.0:
         # World +z expressed in body axes: the third row of R(q).
         wx += yaw_rate_rad_s * 2.0 * (qx * qz - qw * qy)
         wy += yaw_rate_rad_s * 2.0 * (qy * qz + qw * qx)
-        wz += yaw_rate_rad_s * (1.0 - 2.0 * (qx * qx + qy * qy))
+        wz += yaw_rate_rad_s * zz
     wx = min(max(wx, -gains[9]), gains[9])
     wy = min(max(wy, -gains[10]), gains[10])
     wz = min(max(wz, -gains[11]), gains[11])

@@ -167,7 +167,7 @@ class Quadrotor:
             raise ValueError(f"wind_m_s must be three finite numbers (ENU, m/s), got {wind_m_s!r}")
         self.profile = profile
         self.physics_rate_hz = float(physics_rate_hz)
-        self.wind_m_s: Vector3 = wind  # type: ignore[assignment]
+        self.wind_m_s: Vector3 = wind
         self.gains = gains if gains is not None else AttitudeGains.for_profile(profile)
         dt = 1.0 / self.physics_rate_hz
         params = np.zeros(_PARAMS)
@@ -322,7 +322,7 @@ def compile_kernels() -> None:
     x = np.zeros(_STATE)
     x[6] = 1.0
     x[17] = 1.0
-    _advance(x, params, np.zeros(12), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
+    _advance(x, params, np.ones(13), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
 
 
 @njit(cache=True)

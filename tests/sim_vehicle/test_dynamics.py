@@ -6,6 +6,7 @@ import dataclasses
 import importlib.util
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -168,7 +169,7 @@ def test_that_torque_free_tumbling_conserves_energy_and_angular_momentum(
     def invariants(s: RigidBodyState) -> tuple[float, tuple[float, float, float]]:
         w = np.array(s.angular_velocity_rad_s)
         energy = 0.5 * float(w @ (inertia * w))
-        momentum = rotate_vector(s.attitude, tuple(inertia * w))  # type: ignore[arg-type]
+        momentum = rotate_vector(s.attitude, tuple(inertia * w))
         return energy, momentum
 
     energy0, momentum0 = invariants(state)
@@ -395,7 +396,7 @@ def test_that_the_attitude_stays_a_unit_quaternion(nano: VehicleProfile) -> None
     ],
 )
 def test_that_bad_construction_is_rejected(
-    nano: VehicleProfile, kwargs: dict, message: str
+    nano: VehicleProfile, kwargs: dict[str, Any], message: str
 ) -> None:
     # Test / Assert
     with pytest.raises(ValueError, match=message):
