@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
-from scipy.linalg import solveh_banded
+from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from flight.frames import Vector3
 
@@ -87,6 +87,14 @@ def _derivative_factors() -> NDArray[np.float64]:
     return f
 
 
+def _frozen(array: NDArray[np.float64]) -> NDArray[np.float64]:
+    array.setflags(write=False)
+    return array
+
+
+_FACTORS = _frozen(_derivative_factors())  # read-only constant
+
+
 class Trajectory:
     """An immutable piecewise polynomial in x, y, z (ENU, m) and yaw (rad).
 
@@ -140,22 +148,13 @@ class Trajectory:
         self._coef = coef
         self._waypoints = waypoints
         self._duration = float(knots[-1])
-        # The hot path works on plain Python floats: knot list for bisect, and per
-        # segment the position, velocity and acceleration coefficients of x, y, z
-        # plus yaw and yaw rate, each as a tuple (no numpy scalars, no loops).
-        factors = _derivative_factors()
-        self._knot_list = [float(k) for k in knots[:-1]]
-        segs = []
-        for k in range(segments):
-            c = coef[k]
-            rows = []
-            for d in range(3):
-                for axis in range(3):
-                    rows.append(tuple(float(v) for v in (c[axis, d:] * factors[d, : _NCOEF - d])))
-            rows.append(tuple(float(v) for v in c[3]))
-            rows.append(tuple(float(v) for v in (c[3, 1:] * factors[1, : _NCOEF - 1])))
-            segs.append(tuple(rows))
-        self._segments = segs
+        # The hot path works on plain Python floats: a knot list for bisect and, per
+        # segment, the position, velocity and acceleration coefficients of x, y, z
+        # plus yaw and yaw rate as nested lists.  Those tables are built for each
+        # segment on its first use (a cache, never visible from outside), so
+        # generating a 10,000-segment trajectory does not pay for 780,000 floats.
+        self._knot_list = knots[:-1].tolist()
+        self._segments: list[Any] = [None] * segments
         self._yaw_fixed = bool(np.all(coef[:, 3, 1:] == 0.0) and np.all(coef[:, 3, 0] == coef[0, 3, 0]))
         zero = (0.0, 0.0, 0.0)
         start_yaw = float(coef[0, 3, 0])
@@ -217,7 +216,10 @@ class Trajectory:
         else:
             k = bisect_right(self._knot_list, t_s) - 1
         d = t_s - self._knot_list[k]
-        px, py, pz, vx, vy, vz, ax, ay, az, yw, yr = self._segments[k]
+        seg = self._segments[k]
+        if seg is None:
+            seg = self._segments[k] = self._hot_segment(k)
+        (px, py, pz), (vx, vy, vz), (ax, ay, az), yw, yr = seg
         a0, a1, a2, a3, a4, a5, a6, a7 = px
         x = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * (a6 + d * a7))))))
         a0, a1, a2, a3, a4, a5, a6, a7 = py
@@ -243,6 +245,12 @@ class Trajectory:
         a0, a1, a2, a3, a4, a5, a6 = yr
         rate = a0 + d * (a1 + d * (a2 + d * (a3 + d * (a4 + d * (a5 + d * a6)))))
         return Setpoint((x, y, z), (u, v, w), (p, q, r), yaw, rate)
+
+    def _hot_segment(self, k: int) -> tuple[Any, ...]:
+        """Plain-float Horner tables of segment ``k`` for :meth:`sample`."""
+        c = self._coef[k]
+        return (*((c[:3, d:] * _FACTORS[d, : _NCOEF - d]).tolist() for d in range(3)),
+                c[3].tolist(), (c[3, 1:] * _FACTORS[1, : _NCOEF - 1]).tolist())
 
     def evaluate(self, t_s: ArrayLike, derivative: int = 0) -> NDArray[np.float64]:
         """Position (or a derivative) at many times, vectorised.
@@ -278,7 +286,7 @@ class Trajectory:
         tc = np.clip(t, 0.0, self._duration)
         k = np.clip(np.searchsorted(self._knots, tc, side="right") - 1, 0, len(self._segments) - 1)
         d = tc - self._knots[k]
-        factors = _derivative_factors()[derivative, : _NCOEF - derivative]
+        factors = _FACTORS[derivative, : _NCOEF - derivative]
         c = self._coef[k, axes, derivative:] * factors  # (M, axes, n)
         out = c[:, :, -1].copy()
         for j in range(c.shape[2] - 2, -1, -1):
@@ -396,7 +404,7 @@ def _hermite_inverse() -> NDArray[np.float64]:
     Data ``[p(0), p'(0), p''(0), p'''(0), p(1), p'(1), p''(1), p'''(1)]``;
     result: ascending coefficients of ``p(s)``, ``s`` in [0, 1].
     """
-    f = _derivative_factors()
+    f = _FACTORS
     a = np.zeros((8, 8))
     for d in range(4):
         a[d, d] = f[d, 0]
@@ -407,11 +415,15 @@ def _hermite_inverse() -> NDArray[np.float64]:
 def _unit_snap_cost() -> NDArray[np.float64]:
     """``Q[i, j] = integral_0^1 p_i''''(s) p_j''''(s) ds`` for monomials ``s^i``."""
     q = np.zeros((8, 8))
-    f = _derivative_factors()[4]
+    f = _FACTORS[4]
     for i in range(4, 8):
         for j in range(4, 8):
             q[i, j] = f[i - 4] * f[j - 4] / (i + j - 7)
     return q
+
+
+_HINV = _frozen(_hermite_inverse())  # read-only constants of the unit interval
+_UNIT_HERMITE_COST = _frozen(_HINV.T @ _unit_snap_cost() @ _HINV)
 
 
 def minsnap_hessian(times: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -421,11 +433,31 @@ def minsnap_hessian(times: NDArray[np.float64]) -> NDArray[np.float64]:
     end.  The unit-interval cost is computed once; a segment of duration ``T``
     scales derivative ``j`` by ``T^j`` and the integral by ``T^-7``.
     """
-    hinv = _hermite_inverse()
-    unit = hinv.T @ _unit_snap_cost() @ hinv  # cost of normalized Hermite data
+    unit = _UNIT_HERMITE_COST  # cost of normalized Hermite data T^j x^(j)
     orders = np.tile(np.arange(4), 2)
     scale = times[:, None] ** orders[None, :]  # (S, 8): T^j
     return unit[None] * scale[:, :, None] * scale[:, None, :] / times[:, None, None] ** 7
+
+
+def _unit_derivative_rows() -> NDArray[np.float64]:
+    """``(2, 7, 8)``: row ``[e, j]`` maps unit-interval coefficients to ``p^(j)(e)``, ``e`` in {0, 1}."""
+    rows = np.zeros((2, 7, 8))
+    for j in range(7):
+        rows[0, j, j] = _FACTORS[j, 0]
+        rows[1, j, j:] = _FACTORS[j, : 8 - j]
+    return rows
+
+
+_ROWS = _frozen(_unit_derivative_rows())
+
+
+def _banded_matvec(ab: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``A @ x`` for ``A`` in LAPACK banded storage with 4 sub- and 4 super-diagonals."""
+    y = ab[4][:, None] * x
+    for off in range(1, min(5, x.shape[0])):
+        y[:-off] += ab[4 - off, off:][:, None] * x[off:]  # super-diagonal: A[r, r + off]
+        y[off:] += ab[4 + off, :-off][:, None] * x[:-off]  # sub-diagonal: A[r + off, r]
+    return y
 
 
 def minsnap(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float = 0.0) -> Trajectory:
@@ -433,51 +465,66 @@ def minsnap(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float =
 
     Minimises the integral of squared snap over the whole trajectory with the
     waypoints fixed at ``knots_s`` and velocity, acceleration and jerk zero at
-    both ends.  The free variables are velocity, acceleration and jerk at every
-    interior waypoint (Richter, Bry and Roy's unconstrained formulation); their
-    normal equations are block-tridiagonal (3x3 blocks), symmetric positive
-    definite, and are solved as a banded Cholesky system after symmetric diagonal
-    scaling, so the cost is linear in the number of segments and independent of
-    the time scale.
+    both ends; only positions are imposed at interior waypoints (Richter, Bry
+    and Roy's unconstrained formulation).  Its optimality conditions (Euler-
+    Lagrange: ``x^(8) = 0`` inside each segment, natural conditions at the
+    knots) say the optimum is the degree-7 spline that is C6 at interior
+    waypoints, and that square system is what is solved: per segment 8
+    coefficients in normalized time ``s = tau / T`` in [0, 1], 2 position rows
+    per segment, 6 continuity rows per interior knot, 3 rest rows per end.
+    Ordered by segment it is banded with 4 sub- and 4 super-diagonals, so LAPACK's
+    banded LU costs O(segments).  Continuity rows are scaled by
+    ``(min(T_k, T_k+1) / T)^j`` so that no entry exceeds the unit-interval
+    factorials whatever the ratio of neighbouring segment times; this keeps
+    derivatives 1..6 continuous to about 1e-12 (relative) where solving the
+    3x3-block normal equations of the free derivatives loses up to 1e-2 in the
+    6th derivative at 1:400 time ratios.
 
     Parameters are as for :func:`quintic`.
     """
     points, times = _prepare(waypoints_m, segment_times_s)
     s = times.size
-    m = minsnap_hessian(times)  # (S, 8, 8)
-    data = np.zeros((s, 8, 3))  # Hermite data per segment: rows 0..3 start, 4..7 end
-    data[:, 0] = points[:-1]
-    data[:, 4] = points[1:]
+    n = 8 * s
+    ab = np.zeros((9, n))  # banded storage: ab[4 + row - col, col] = A[row, col]
+    rhs = np.zeros((n, 3))
+
+    def put(rows: NDArray[np.intp], cols0: NDArray[np.intp], values: NDArray[np.float64]) -> None:
+        """Write ``values[k, :]`` into row ``rows[k]``, columns ``cols0[k] .. cols0[k] + 7``."""
+        cols = cols0[:, None] + np.arange(8)
+        band = 4 + rows[:, None] - cols
+        mask = values != 0.0
+        ab[band[mask], cols[mask]] = values[mask]
+
+    seg = np.arange(s)
+    base = 3 + 8 * seg  # first row of segment k's block
+    col = 8 * seg
+    for j in (1, 2, 3):  # rest at the start: rows 0..2
+        put(np.array([j - 1]), np.array([0]), _ROWS[0, j][None])
+        put(np.array([base[-1] + 1 + j]), np.array([col[-1]]), _ROWS[1, j][None])  # rest at the end
+    put(base, col, np.broadcast_to(_ROWS[0, 0], (s, 8)))
+    put(base + 1, col, np.broadcast_to(_ROWS[1, 0], (s, 8)))
+    rhs[base] = points[:-1]
+    rhs[base + 1] = points[1:]
     if s > 1:
-        n = 3 * (s - 1)
-        # Knot i (1..S-1) ends segment i-1 (rows 5..7) and starts segment i (rows 1..3).
-        diag = m[:-1, 5:8, 5:8] + m[1:, 1:4, 1:4]  # (S-1, 3, 3)
-        upper = m[1:-1, 1:4, 5:8]  # (S-2, 3, 3): knot i to knot i+1 through segment i
-        rhs = -(m[:-1, 5:8, 0, None] * points[:-2, None] + m[:-1, 5:8, 4, None] * points[1:-1, None]
-                + m[1:, 1:4, 0, None] * points[1:-1, None] + m[1:, 1:4, 4, None] * points[2:, None])
-        rhs = rhs.reshape(n, 3)
-        # Upper banded storage, bandwidth 5: ab[5 + r - c, c] = H[r, c] for r <= c.
-        ab = np.zeros((6, n))
-        blk = np.arange(s - 1) * 3
-        for a in range(3):
-            for b in range(a, 3):
-                ab[5 + a - b, blk + b] = diag[:, a, b]
-        for a in range(3):
-            for b in range(3):
-                ab[5 + a - 3 - b, blk[:-1] + 3 + b] = upper[:, a, b]
-        scale = 1.0 / np.sqrt(ab[5])
-        # Symmetric Jacobi scaling: H' = D H D with D = diag(scale), for conditioning.
-        for off in range(min(6, n)):
-            ab[5 - off, off:] *= scale[: n - off] * scale[off:]
-        free = solveh_banded(ab, rhs * scale[:, None], check_finite=False) * scale[:, None]
-        free = free.reshape(s - 1, 3, 3)
-        data[1:, 1:4] = free
-        data[:-1, 5:8] = free
-    hinv = _hermite_inverse()
-    orders = np.tile(np.arange(4), 2)
-    normalized = data * (times[:, None] ** orders[None, :])[:, :, None]  # T^j x^(j)
-    coef_unit = np.einsum("ij,sjk->sik", hinv, normalized)  # (S, 8, 3) powers of s = tau/T
-    coef = coef_unit / (times[:, None] ** np.arange(8)[None, :])[:, :, None]
+        shortest = np.minimum(times[:-1], times[1:])
+        for j in range(1, 7):
+            left = (shortest / times[:-1]) ** j
+            right = (shortest / times[1:]) ** j
+            put(base[:-1] + 1 + j, col[:-1], left[:, None] * _ROWS[1, j])
+            put(base[:-1] + 1 + j, col[1:], -right[:, None] * _ROWS[0, j])
+    lu = np.zeros((13, n))  # dgbtrf wants 4 extra rows for the fill-in of pivoting
+    lu[4:] = ab
+    lu, pivots, info = dgbtrf(lu, 4, 4, overwrite_ab=1)
+    if info != 0:  # cannot happen for positive segment times; guard against silent NaN
+        raise ValueError(f"min-snap system is singular (LAPACK dgbtrf info={info})")
+    coef_unit, _ = dgbtrs(lu, 4, 4, rhs, pivots)
+    # One step of iterative refinement (O(n)): with neighbouring segment times
+    # 1:400 apart it keeps the jumps of acceleration..snap at the knots near 1e-13
+    # (relative) instead of 1e-10.  Waypoint residuals stay ~1e-9 m at 1:25 and
+    # ~1e-7 m at 1:400: the monomial coefficients themselves cancel at such ratios.
+    correction, _ = dgbtrs(lu, 4, 4, rhs - _banded_matvec(ab, coef_unit), pivots)
+    coef_unit = coef_unit + correction
+    coef = coef_unit.reshape(s, 8, 3) / (times[:, None] ** np.arange(8)[None, :])[:, :, None]
     return Trajectory("minsnap", _knots(times), _with_yaw(np.transpose(coef, (0, 2, 1)), yaw_rad),
                       points)
 
