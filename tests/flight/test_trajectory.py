@@ -223,3 +223,102 @@ def test_that_random_trajectories_pass_through_their_waypoints_continuously(
     np.testing.assert_allclose(traj.evaluate(traj.knots_s, 0), waypoints, atol=1e-9)
     if points > 2:
         assert max(jump(traj, d) for d in range(smooth + 1)) < 1e-8
+
+
+def hermite7(points: np.ndarray, times: np.ndarray, derivatives: np.ndarray) -> np.ndarray:
+    """``(S, 3, 8)`` degree-7 segments from position, velocity, acceleration and jerk at knots.
+
+    ``derivatives`` is ``(N, 3, 3)``: knot, derivative order 1..3, axis.  Each
+    segment solves its own 8x8 system in local seconds, independently of the module.
+    """
+    coef = np.zeros((len(times), 3, 8))
+    for k, T in enumerate(times):
+        rows = []
+        for tau in (0.0, T):
+            for d in range(4):
+                rows.append([np.prod(range(j - d + 1, j + 1)) * tau ** (j - d) if j >= d else 0.0
+                             for j in range(8)])
+        for axis in range(3):
+            data = [points[k, axis], *derivatives[k, :, axis], points[k + 1, axis],
+                    *derivatives[k + 1, :, axis]]
+            coef[k, axis] = np.linalg.solve(np.array(rows), data)
+    return coef
+
+
+def coefficient_snap_integral(coef: np.ndarray, times: np.ndarray) -> float:
+    """Integral of |snap|^2 for ``(S, 3, 8)`` local-time coefficients (Gauss-Legendre, exact)."""
+    nodes, weights = np.polynomial.legendre.leggauss(8)
+    total = 0.0
+    for k, T in enumerate(times):
+        tau = 0.5 * T * (nodes + 1.0)
+        snap = [np.polynomial.polynomial.polyval(tau, np.polynomial.polynomial.polyder(c, 4))
+                for c in coef[k]]
+        total += 0.5 * T * float(weights @ np.sum(np.square(snap), axis=0))
+    return total
+
+
+def test_that_minsnap_has_less_snap_than_the_rest_to_rest_versions_of_cubic_and_quintic() -> None:
+    # Fixture: the zig-zag, and two competitors in min-snap's admissible class (degree 7, C3,
+    # rest-to-rest): the quintic's idea (stop at every waypoint: zero velocity, acceleration
+    # and jerk) and the cubic's (its velocity and acceleration at the knots, mean jerk).
+    times = segment_times_from_speed(ZIGZAG, 1.0)
+    spline = cubic(ZIGZAG, times)
+    knots = spline.knots_s
+    stop_everywhere = np.zeros((len(ZIGZAG), 3, 3))
+    from_cubic = np.zeros((len(ZIGZAG), 3, 3))
+    for d in (1, 2):
+        from_cubic[1:-1, d - 1] = spline.evaluate(knots[1:-1], d)
+    left, right = knot_limits(spline, 3)
+    from_cubic[1:-1, 2] = 0.5 * (left + right)
+
+    # Test
+    optimum = snap_integral(minsnap(ZIGZAG, times))
+    competitors = [coefficient_snap_integral(hermite7(ZIGZAG, times, d), times)
+                   for d in (stop_everywhere, from_cubic)]
+
+    # Assert
+    assert optimum < min(competitors)
+    assert optimum < snap_integral(quintic(ZIGZAG, times))  # holds here, not in general: see below
+
+
+def test_that_the_plain_cubic_and_quintic_are_outside_minsnaps_class() -> None:
+    # Fixture: a single segment.  Inside the segments the cubic has no snap at all, and the
+    # quintic's 43200 d^2/T^7 is below min-snap's 100800 d^2/T^7, because both leave jerk
+    # free: it jumps at the knots and ends, so their snap, counted across the whole flight,
+    # holds Dirac impulses.  Min-snap is optimal only among C3 rest-to-rest trajectories.
+    points, times = np.array([[0, 0, 0], [1, 0, 0]], float), np.array([1.0])
+
+    # Test
+    costs = {kind: snap_integral(build(kind, points, times)) for kind in KINDS}
+    end_jerk = {kind: build(kind, points, times).evaluate([1e-12], 3)[0, 0] for kind in KINDS}
+
+    # Assert
+    assert costs["cubic"] == 0.0
+    assert costs["quintic"] == pytest.approx(43200.0) and costs["minsnap"] == pytest.approx(100800.0)
+    assert end_jerk["quintic"] == pytest.approx(60.0) and end_jerk["cubic"] != 0.0
+    assert end_jerk["minsnap"] == pytest.approx(0.0, abs=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(3, 8), st.integers(0, 2**32 - 1), st.floats(1e-3, 1.0))
+def test_that_perturbing_minsnaps_knot_derivatives_never_lowers_its_snap(
+        points: int, seed: int, size: float) -> None:
+    # Fixture: min-snap's own velocity/acceleration/jerk at the interior knots, perturbed
+    rng = np.random.default_rng(seed)
+    waypoints = rng.uniform(-5, 5, (points, 3))
+    times = rng.uniform(0.5, 3.0, points - 1)
+    traj = minsnap(waypoints, times)
+    derivatives = np.zeros((points, 3, 3))
+    for d in (1, 2, 3):
+        derivatives[1:-1, d - 1] = traj.evaluate(traj.knots_s[1:-1], d)
+    scale = np.abs(derivatives).max(axis=(0, 2), keepdims=True) + 1e-3
+    perturbed = derivatives.copy()
+    perturbed[1:-1] += size * scale[0] * rng.standard_normal((points - 2, 3, 3))
+
+    # Test
+    optimum = coefficient_snap_integral(hermite7(waypoints, times, derivatives), times)
+    other = coefficient_snap_integral(hermite7(waypoints, times, perturbed), times)
+
+    # Assert: the optimum is reproduced from its knot data, and it is the minimum
+    assert optimum == pytest.approx(snap_integral(traj), rel=1e-7)
+    assert other >= optimum * (1 - 1e-9)
