@@ -251,7 +251,7 @@ class MavlinkLink:
 
     def _translate(self, msg: object) -> Event | None:
         stats = self.stats
-        msg_id = getattr(msg, "id", -1)
+        msg_id = msg.get_msgId()  # type: ignore[attr-defined]  # BAD_DATA -1, UNKNOWN -2; .id is 0 on both
         if msg_id < 0:
             stats.bad_packets += 1
             return None
