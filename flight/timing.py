@@ -198,7 +198,8 @@ def segment_times_from_limits(waypoints_m: ArrayLike, max_speed_m_s: float,
     d = np.linalg.norm(np.diff(points, axis=0), axis=1)
     v, a = max_speed_m_s, max_acceleration_m_s2
     times = np.where(d >= v * v / a, d / v + v / a, 2.0 * np.sqrt(d / a))
-    return np.maximum(times, min_segment_s)
+    floored: NDArray[np.float64] = np.maximum(times, min_segment_s)
+    return floored
 
 
 def segment_times_for_vehicle(waypoints_m: ArrayLike, vehicle: VehicleProfile,

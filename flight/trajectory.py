@@ -42,6 +42,7 @@ __all__ = [
     "build",
     "cubic",
     "minsnap",
+    "minsnap_hessian",
     "quintic",
     "segment_times_from_speed",
 ]
@@ -205,16 +206,18 @@ class Trajectory:
         """The setpoint at time ``t_s`` (s since the start); the control loop's hot path.
 
         Before the start it returns the start point, after the end the final point,
-        both with zero velocity and acceleration.
+        both with zero velocity and acceleration.  Raises ``ValueError`` for NaN.
         """
         if t_s <= 0.0:
             if t_s < 0.0:
                 return self._start
             k = 0
+        elif t_s <= self._duration:
+            k = bisect_right(self._knot_list, t_s) - 1
         elif t_s > self._duration:
             return self._final
-        else:
-            k = bisect_right(self._knot_list, t_s) - 1
+        else:  # only NaN fails every comparison; a NaN setpoint must not reach the controller
+            raise ValueError("sample time is NaN")
         d = t_s - self._knot_list[k]
         seg = self._segments[k]
         if seg is None:
@@ -409,7 +412,8 @@ def _hermite_inverse() -> NDArray[np.float64]:
     for d in range(4):
         a[d, d] = f[d, 0]
         a[4 + d, d:] = f[d, : 8 - d]
-    return np.linalg.inv(a)
+    inverse: NDArray[np.float64] = np.linalg.inv(a).astype(np.float64)
+    return inverse
 
 
 def _unit_snap_cost() -> NDArray[np.float64]:
@@ -453,7 +457,7 @@ _ROWS = _frozen(_unit_derivative_rows())
 
 def _banded_matvec(ab: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
     """``A @ x`` for ``A`` in LAPACK banded storage with 4 sub- and 4 super-diagonals."""
-    y = ab[4][:, None] * x
+    y: NDArray[np.float64] = ab[4][:, None] * x
     for off in range(1, min(5, x.shape[0])):
         y[:-off] += ab[4 - off, off:][:, None] * x[off:]  # super-diagonal: A[r, r + off]
         y[off:] += ab[4 + off, :-off][:, None] * x[:-off]  # sub-diagonal: A[r + off, r]
@@ -569,4 +573,5 @@ def segment_times_from_speed(waypoints_m: ArrayLike, speed_m_s: float,
     if not (math.isfinite(min_segment_s) and min_segment_s > 0):
         raise ValueError(f"min_segment_s must be finite and > 0, got {min_segment_s}")
     distance = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    return np.maximum(distance / speed_m_s, min_segment_s)
+    times: NDArray[np.float64] = np.maximum(distance / speed_m_s, min_segment_s)
+    return times

@@ -104,9 +104,11 @@ def _segment_distances(points: NDArray[np.float64], a: NDArray[np.float64],
     length2 = float(ab @ ab)
     rel = points - a
     if length2 == 0.0:
-        return np.linalg.norm(rel, axis=1)
+        to_a: NDArray[np.float64] = np.linalg.norm(rel, axis=1)
+        return to_a
     s = np.clip(rel @ ab / length2, 0.0, 1.0)
-    return np.linalg.norm(rel - s[:, None] * ab, axis=1)
+    to_segment: NDArray[np.float64] = np.linalg.norm(rel - s[:, None] * ab, axis=1)
+    return to_segment
 
 
 def chord_filter_indices(path_m: ArrayLike, tolerance_m: float = 0.02) -> NDArray[np.intp]:

@@ -76,7 +76,7 @@ def test_that_an_infeasible_trajectory_is_refused_with_limit_time_position_and_e
 def test_that_the_first_violation_is_the_earliest_in_time() -> None:
     # Fixture: a gentle start, then a fast leg that breaks only the speed limit
     nano = vehicle(max_tilt_deg=89.0, max_speed_m_s=1.0, thrust_margin=1.0, max_thrust_n=100.0)
-    traj = quintic([[0, 0, 1], [0.1, 0, 1], [6.1, 0, 1]], [2.0, 3.0])
+    traj = quintic(np.array([[0, 0, 1], [0.1, 0, 1], [6.1, 0, 1]], float), [2.0, 3.0])
 
     # Test
     report = check_feasibility(traj, nano)

@@ -166,7 +166,7 @@ def test_that_bad_inputs_are_refused(kind: str, points: list[list[float]], times
 
 def test_that_segment_times_from_speed_divide_distance_by_speed_with_a_floor() -> None:
     # Fixture
-    points = [[0, 0, 0], [3, 4, 0], [3, 4, 0.1], [3, 4, 0.1]]
+    points = np.array([[0, 0, 0], [3, 4, 0], [3, 4, 0.1], [3, 4, 0.1]], float)
 
     # Test
     times = segment_times_from_speed(points, 2.0, min_segment_s=0.5)
@@ -322,3 +322,12 @@ def test_that_perturbing_minsnaps_knot_derivatives_never_lowers_its_snap(
     # Assert: the optimum is reproduced from its knot data, and it is the minimum
     assert optimum == pytest.approx(snap_integral(traj), rel=1e-7)
     assert other >= optimum * (1 - 1e-9)
+
+
+def test_that_sample_refuses_nan_time() -> None:
+    # Fixture
+    traj = minsnap(ZIGZAG, 1.0)
+
+    # Test / Assert
+    with pytest.raises(ValueError, match="NaN"):
+        traj.sample(float("nan"))
