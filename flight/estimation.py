@@ -157,8 +157,12 @@ class PoseEstimator:
         self._attitude = attitude
         self._yaw_rad = euler_from_quaternion(attitude)[2]
 
-    def estimate(self, time_s: float) -> EstimatedState:
+    def estimate(self, time_s: float, acceleration_m_s2: Vector3 = (0.0, 0.0, 0.0)) -> EstimatedState:
         """The state at offboard time ``time_s``, predicted from the last pose.
+
+        ``acceleration_m_s2`` is the acceleration the vehicle is believed to
+        follow since then (the controller's last command, ENU); through a
+        dropout this dead-reckons better than constant velocity.
 
         Raises
         ------
@@ -169,10 +173,17 @@ class PoseEstimator:
             raise RuntimeError("no pose received yet")
         age = max(0.0, time_s - self._last_receive_s)
         ax, ay, az = self._axes
+        if age > 0.0:
+            h = 0.5 * age * age
+            a0, a1, a2 = acceleration_m_s2
+            position = (ax.p + ax.v * age + a0 * h, ay.p + ay.v * age + a1 * h, az.p + az.v * age + a2 * h)
+            velocity = (ax.v + a0 * age, ay.v + a1 * age, az.v + a2 * age)
+        else:
+            position, velocity = (ax.p, ay.p, az.p), (ax.v, ay.v, az.v)
         return EstimatedState(
             time_s=time_s,
-            position_m=(ax.p + ax.v * age, ay.p + ay.v * age, az.p + az.v * age),
-            velocity_m_s=(ax.v, ay.v, az.v),
+            position_m=position,
+            velocity_m_s=velocity,
             attitude=self._attitude,
             yaw_rad=self._yaw_rad,
             age_s=age,

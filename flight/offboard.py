@@ -219,6 +219,8 @@ class OffboardFlight:
         self._rows: list[tuple[float, ...]] = []
         self._result = FlightResult(trajectory=trajectory)
         self._pose_period = 1.0 / config.expected_pose_rate_hz
+        self._coasting = False
+        self._last_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.interrupt_requested = False
 
     # ---------------------------------------------------------------- helpers
@@ -298,6 +300,7 @@ class OffboardFlight:
                             last_tick_wall = wall
                         continue
                     self._tick(self._clock(), pose_arrived=False)
+                    link.flush()
                     last_tick_wall = wall
                     continue
                 last_datagram_wall = wall
@@ -320,6 +323,7 @@ class OffboardFlight:
                         link.flush()
                 elif pose_arrived or (self.phase is not Phase.CONNECT and wall - last_tick_wall > self._pose_period * 1.5):
                     self._tick(now, pose_arrived)
+                    link.flush()
                     if pose_arrived and self._rows:
                         self._result.latencies_s.append(time.monotonic() - wall)
                     last_tick_wall = wall
@@ -396,7 +400,9 @@ class OffboardFlight:
         elif phase is Phase.PREFLIGHT:
             if self._poses >= cfg.preflight_poses and self._estimator.estimate(now).age_s < cfg.pose_timeout_s:
                 state = self._estimator.estimate(now)
-                if not self._vehicle.contains(state.position_m):
+                x, y, z = state.position_m
+                # Mocap noise puts a vehicle on the floor a few mm below z = 0: allow 5 cm.
+                if not self._vehicle.contains((x, y, z + 0.05)) and not self._vehicle.contains((x, y, z - 0.05)):
                     self._finish(Outcome.ABORTED_BEFORE_ARMING, f"preflight: vehicle at {_fmt(state.position_m)} is outside the flight volume")
                     return
                 self._event(f"preflight passed: pose at {_fmt(state.position_m)}")
@@ -499,7 +505,7 @@ class OffboardFlight:
             yaw = self._estimator.estimate(now).yaw_rad if self._estimator.initialized else 0.0
             link.queue_attitude_target(now, 0.0, 0.0, yaw, 0.0)
             return
-        state = self._estimator.estimate(now)
+        state = self._estimator.estimate(now, self._last_acceleration)
         if phase is Phase.FAILSAFE_LAND:
             self._failsafe_descent(now, state)
             return
@@ -509,14 +515,22 @@ class OffboardFlight:
             self._send_command(MAV_CMD_DO_SET_MODE, _PX4_AUTO_LAND)
             self._failsafe_descent(now, state)
             return
+        coasting = state.age_s > 1.5 * self._pose_period
+        if coasting != self._coasting:
+            self._coasting = coasting
+            self._event("pose dropout: coasting on prediction" if coasting else "pose back")
         reference = self._reference(now)
         if phase is Phase.LAND and self._landed_since is not None:
             command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
         else:
             command = self._controller.update(state, reference)
+            # What the vehicle is asked to do now is the best guess of its motion
+            # until the next pose (dead reckoning through dropouts).
+            if state.age_s < 1.5 * self._pose_period:
+                self._last_acceleration = self._controller.commanded_acceleration(state, reference)
         thrust = self._vehicle.normalized_thrust(command.thrust_n)
         link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
-        flags = (FLAG_COASTING if state.age_s > 1.5 * self._pose_period else 0) | (FLAG_SATURATED if command.saturated else 0)
+        flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
 
     def _failsafe_descent(self, now: float, state: EstimatedState) -> None:

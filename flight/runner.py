@@ -16,6 +16,7 @@ import dataclasses
 import datetime as dt
 import json
 import math
+import select
 import subprocess
 import sys
 import time
@@ -178,8 +179,11 @@ class EmulatorProcess:
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         assert self._proc.stdout is not None
-        line = self._proc.stdout.readline()
+        # The first start on a machine compiles the physics kernels (numba): allow a minute.
+        ready, _, _ = select.select([self._proc.stdout], [], [], 60.0)
+        line = self._proc.stdout.readline() if ready else ""
         if "listening on" not in line:
+            self._proc.kill()
             self._proc.wait(timeout=10)
             err = self._proc.stderr.read() if self._proc.stderr else ""
             raise ConfigError("emulator", "", f"the bundled emulator did not start: {err.strip() or line.strip()}", "check the mission's emulator section")

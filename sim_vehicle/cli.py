@@ -14,6 +14,7 @@ from flight.errors import ConfigError
 from flight.transport import UdpTransport, parse_address
 from flight.vehicle import bundled_vehicle_names, load_vehicle
 from sim_vehicle.autopilot import AutopilotConfig
+from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import EmulatorConfig, EmulatorServer
 
@@ -153,6 +154,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     def stop(signum: int, frame: FrameType | None) -> None:
         server.stop_requested = True
 
+    # Compile (or load from numba's cache) the physics kernels before announcing
+    # the port, so the first tick does not stall a peer that is already waiting.
+    compile_kernels()
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     bound_host, bound_port = transport.local_address

@@ -302,8 +302,10 @@ class EmulatorServer:
                 self._flush()
                 self._await_reply(wall_start, tick_s)
             else:
-                self._flush()
+                # The tick's state belongs to simulated time t: serve the peer until
+                # the wall clock reaches t, then let the tick's messages go.
                 self._serve_until(wall_start + sim.time_s / (self._speed or 1.0))
+                self._flush()
         self._flush()
         return self.stats
 
