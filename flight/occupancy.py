@@ -140,8 +140,9 @@ class OccupancyGrid:
         p = np.asarray(points_m, dtype=float)
         idx = np.floor((p - self.origin_m) / self.resolution_m).astype(np.intp)
         hi = np.array(self.bounds_m[1::2])
-        on_top = (p == hi) & (idx == np.array(self.shape))
-        return np.where(on_top, idx - 1, idx)
+        last = np.array(self.shape) - 1
+        # Division can round a point at (or an ulp below) the upper face up to ``shape``.
+        return np.where((p <= hi) & (idx > last), last, idx)
 
     def center_of(self, index: ArrayLike) -> NDArray[np.float64]:
         """World position (m) of the centre of each voxel index; ``(..., 3)`` in and out."""

@@ -14,8 +14,10 @@ octile distance ``a + (sqrt2 - 1) b + (sqrt3 - sqrt2) c`` for sorted offsets
 ``a >= b >= c`` (Manhattan for 6-connected).  It is a metric of the lattice, so
 it is consistent, and it is exact in open space, which is what keeps A* from
 expanding the whole box of equally short lattice paths.  Ties between equal
-``f = g + h`` go to the node nearer the goal by ranking on ``g + (1 - 1e-6) h``;
-a heuristic scaled below one stays consistent, so the result is still optimal.
+``f = g + h`` go to the node nearer the goal by ranking on ``g + (1 + 1e-10) h``
+(without it A* expands every node of that box).  The scale makes the returned
+cost at most ``1 + 1e-10`` times the optimum, below the round-off of summing
+the edge costs, so A* and Dijkstra return the same cost to float precision.
 Dijkstra is the same search with ``h = 0``; both return the same optimal cost.
 
 The search runs in a numba kernel (``@njit(cache=True)``) over flat C-order
@@ -60,7 +62,7 @@ __all__ = [
 PLANNERS = ("astar", "dijkstra")
 """Planner names accepted by :func:`plan` and :func:`plan_route`."""
 
-_TIE_BREAK = 1.0 - 1e-6  # heuristic scale: ranks equal-f nodes by nearness to the goal
+_TIE_BREAK = 1.0 + 1e-10  # heuristic scale: among equal f, the node nearer the goal pops first
 _HEURISTIC = {("dijkstra", 26): 0, ("dijkstra", 6): 0, ("astar", 26): 1, ("astar", 6): 2}
 
 
