@@ -17,12 +17,13 @@ Not part of the test suite.  Timings are the best of several repeats.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-from flight.trajectory import KINDS, Trajectory, build, minsnap_hessian, segment_times_from_speed
+from flight.trajectory import KINDS, Trajectory, build, segment_times_from_speed
 
 SEGMENTS = (10, 100, 1000, 10000)
 DENSE_LIMIT = 1000
@@ -48,6 +49,30 @@ def problem(segments: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nda
     steps *= (rng.uniform(0.3, 2.0, segments) / np.linalg.norm(steps, axis=1))[:, None]
     waypoints = np.vstack((np.zeros(3), np.cumsum(steps, axis=0)))
     return waypoints, segment_times_from_speed(waypoints, 1.0)
+
+
+def minsnap_hessian(times: np.ndarray) -> np.ndarray:
+    """``(S, 8, 8)`` snap cost of each segment as a quadratic form in its Hermite data.
+
+    Data: position, velocity, acceleration and jerk at the segment's start and
+    end (real time).  On the unit interval the cost of monomial coefficients is
+    ``Q[i, j] = i!/(i-4)! j!/(j-4)! / (i + j - 7)``; a segment of duration ``T``
+    scales derivative ``j`` by ``T^j`` and the integral by ``T^-7``.
+    """
+    fact = [float(math.factorial(i)) for i in range(8)]
+    hermite = np.zeros((8, 8))  # Hermite data of the unit interval from monomial coefficients
+    for d in range(4):
+        hermite[d, d] = fact[d]
+        hermite[4 + d, d:] = [fact[j] / fact[j - d] for j in range(d, 8)]
+    q = np.zeros((8, 8))
+    for i in range(4, 8):
+        for j in range(4, 8):
+            q[i, j] = fact[i] / fact[i - 4] * fact[j] / fact[j - 4] / (i + j - 7)
+    inverse = np.linalg.inv(hermite)
+    unit = inverse.T @ q @ inverse
+    scale = times[:, None] ** np.tile(np.arange(4), 2)[None, :]
+    cost: np.ndarray = unit[None] * scale[:, :, None] * scale[:, None, :] / times[:, None, None] ** 7
+    return cost
 
 
 def dense_minsnap_cost(waypoints: np.ndarray, times: np.ndarray) -> float:

@@ -42,7 +42,6 @@ __all__ = [
     "build",
     "cubic",
     "minsnap",
-    "minsnap_hessian",
     "quintic",
     "segment_times_from_speed",
 ]
@@ -399,48 +398,6 @@ def cubic(waypoints_m: ArrayLike, segment_times_s: ArrayLike, yaw_rad: float = 0
     # PPoly stores (4, S, 3) in descending powers of local time; ours is ascending.
     coef = np.transpose(spline.c[::-1], (1, 2, 0))
     return Trajectory("cubic", knots, _with_yaw(coef, yaw_rad), points)
-
-
-def _hermite_inverse() -> NDArray[np.float64]:
-    """Map Hermite data on the unit interval to degree-7 coefficients.
-
-    Data ``[p(0), p'(0), p''(0), p'''(0), p(1), p'(1), p''(1), p'''(1)]``;
-    result: ascending coefficients of ``p(s)``, ``s`` in [0, 1].
-    """
-    f = _FACTORS
-    a = np.zeros((8, 8))
-    for d in range(4):
-        a[d, d] = f[d, 0]
-        a[4 + d, d:] = f[d, : 8 - d]
-    inverse: NDArray[np.float64] = np.linalg.inv(a).astype(np.float64)
-    return inverse
-
-
-def _unit_snap_cost() -> NDArray[np.float64]:
-    """``Q[i, j] = integral_0^1 p_i''''(s) p_j''''(s) ds`` for monomials ``s^i``."""
-    q = np.zeros((8, 8))
-    f = _FACTORS[4]
-    for i in range(4, 8):
-        for j in range(4, 8):
-            q[i, j] = f[i - 4] * f[j - 4] / (i + j - 7)
-    return q
-
-
-_HINV = _frozen(_hermite_inverse())  # read-only constants of the unit interval
-_UNIT_HERMITE_COST = _frozen(_HINV.T @ _unit_snap_cost() @ _HINV)
-
-
-def minsnap_hessian(times: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``(S, 8, 8)`` snap cost of each segment as a quadratic form in real-time Hermite data.
-
-    Data per segment: position, velocity, acceleration and jerk at its start and
-    end.  The unit-interval cost is computed once; a segment of duration ``T``
-    scales derivative ``j`` by ``T^j`` and the integral by ``T^-7``.
-    """
-    unit = _UNIT_HERMITE_COST  # cost of normalized Hermite data T^j x^(j)
-    orders = np.tile(np.arange(4), 2)
-    scale = times[:, None] ** orders[None, :]  # (S, 8): T^j
-    return unit[None] * scale[:, :, None] * scale[:, None, :] / times[:, None, None] ** 7
 
 
 def _unit_derivative_rows() -> NDArray[np.float64]:

@@ -92,6 +92,20 @@ def test_that_the_default_filter_reduces_straight_runs_to_their_corners() -> Non
     np.testing.assert_allclose(kept, [[0, 0, 1], [2, 0, 1], [2, 3, 1]])
 
 
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_that_the_seed_filter_keeps_a_corner_in_any_single_axis(axis: int) -> None:
+    # Fixture: a straight run with one kink of 2 cm along one axis only
+    path = np.zeros((9, 3))
+    path[:, (axis + 1) % 3] = np.linspace(0, 1, 9)
+    path[4, axis] = 0.02
+
+    # Test
+    kept = seed_filter_indices(path, epsilon=0.01)
+
+    # Assert: the kink and its two neighbours (second differences 0.04, 0.02, 0.02)
+    assert kept.tolist() == [0, 3, 4, 5, 8]
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.tuples(*[st.floats(-5, 5, allow_nan=False)] * 3), min_size=3, max_size=40),
        st.sampled_from([0.0, 0.001, 0.01, 0.5]))
