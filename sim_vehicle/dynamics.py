@@ -35,14 +35,18 @@ rotating body vectors into the world.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from flight.frames import Quaternion, Vector3
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
+from sim_vehicle import attitude, motors
 from sim_vehicle.attitude import AttitudeGains, rate_setpoint, torque_command
 from sim_vehicle.motors import body_torque, decay_factor, mix, rotor_thrust_after
 
@@ -366,128 +370,157 @@ def _derivative(
     return ax, ay, az, dqw, dqx, dqy, dqz, dwx, dwy, dwz
 
 
-@njit(cache=True)
-def _advance(
-    x0: np.ndarray,
-    p: np.ndarray,
-    gains: np.ndarray,
-    sw: float,
-    sx: float,
-    sy: float,
-    sz: float,
-    thrust_n: float,
-    yaw_rate: float,
-    armed: bool,
-    steps: int,
-) -> np.ndarray:
-    """``steps`` physics steps from state array ``x0`` (layout ``_STATE``); a new array."""
-    px, py, pz = x0[0], x0[1], x0[2]
-    vx, vy, vz = x0[3], x0[4], x0[5]
-    qw, qx, qy, qz = x0[6], x0[7], x0[8], x0[9]
-    wx, wy, wz = x0[10], x0[11], x0[12]
-    f0, f1, f2, f3 = x0[13], x0[14], x0[15], x0[16]
-    grounded = x0[17] != 0.0
-    dt = p[_DT]
-    eh = p[_EH]
-    ef = p[_EF]
-    arm = p[_ARM]
-    kyaw = p[_KYAW]
-    fmax = p[_FMAX]
-    # Net upward force on a level vehicle at rest, less its thrust.
-    rest_force = -p[_MASS] * p[_G] + p[_DZ] * p[_WZ]
-    for _ in range(steps):
-        thrust0 = f0 + f1 + f2 + f3
-        t0x, t0y, t0z = body_torque(f0, f1, f2, f3, arm, kyaw)
-        if armed:
-            if grounded:
-                alx = aly = alz = 0.0
-            else:
-                d = _derivative(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p)
-                alx, aly, alz = d[7], d[8], d[9]
-            rx, ry, rz = rate_setpoint(qw, qx, qy, qz, sw, sx, sy, sz, yaw_rate, gains)
-            cx, cy, cz = torque_command(
-                wx, wy, wz, rx, ry, rz, alx, aly, alz, gains, p[_JX], p[_JY], p[_JZ]
-            )
-            c0, c1, c2, c3 = mix(thrust_n, cx, cy, cz, arm, kyaw, fmax)
-        else:
-            c0 = c1 = c2 = c3 = 0.0
-        n0 = rotor_thrust_after(f0, c0, ef)
-        n1 = rotor_thrust_after(f1, c1, ef)
-        n2 = rotor_thrust_after(f2, c2, ef)
-        n3 = rotor_thrust_after(f3, c3, ef)
-        if grounded:
-            if n0 + n1 + n2 + n3 + rest_force <= 0.0:
-                f0, f1, f2, f3 = n0, n1, n2, n3
-                continue
-            grounded = False
-        # Rotor thrust and torque at the RK4 stage times (exact lag under the held command).
-        thrust_c = c0 + c1 + c2 + c3
-        tcx, tcy, tcz = body_torque(c0, c1, c2, c3, arm, kyaw)
-        thrust_h = thrust_c + (thrust0 - thrust_c) * eh
-        thx = tcx + (t0x - tcx) * eh
-        thy = tcy + (t0y - tcy) * eh
-        thz = tcz + (t0z - tcz) * eh
-        thrust1 = n0 + n1 + n2 + n3
-        t1x, t1y, t1z = body_torque(n0, n1, n2, n3, arm, kyaw)
+def _helper_fingerprint() -> int:
+    """A hash of the source of the kernel's helper modules (motors, attitude).
 
-        k1 = _derivative(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p)
-        h = 0.5 * dt
-        v2x, v2y, v2z = vx + h * k1[0], vy + h * k1[1], vz + h * k1[2]
-        k2 = _derivative(
-            v2x, v2y, v2z,
-            qw + h * k1[3], qx + h * k1[4], qy + h * k1[5], qz + h * k1[6],
-            wx + h * k1[7], wy + h * k1[8], wz + h * k1[9],
-            thrust_h, thx, thy, thz, p,
-        )  # fmt: skip
-        v3x, v3y, v3z = vx + h * k2[0], vy + h * k2[1], vz + h * k2[2]
-        k3 = _derivative(
-            v3x, v3y, v3z,
-            qw + h * k2[3], qx + h * k2[4], qy + h * k2[5], qz + h * k2[6],
-            wx + h * k2[7], wy + h * k2[8], wz + h * k2[9],
-            thrust_h, thx, thy, thz, p,
-        )  # fmt: skip
-        v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
-        k4 = _derivative(
-            v4x, v4y, v4z,
-            qw + dt * k3[3], qx + dt * k3[4], qy + dt * k3[5], qz + dt * k3[6],
-            wx + dt * k3[7], wy + dt * k3[8], wz + dt * k3[9],
-            thrust1, t1x, t1y, t1z, p,
-        )  # fmt: skip
-        s = dt / 6.0
-        px += s * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
-        py += s * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
-        pz += s * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
-        vx += s * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-        vy += s * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-        vz += s * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-        qw += s * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-        qx += s * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
-        qy += s * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
-        qz += s * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
-        wx += s * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
-        wy += s * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
-        wz += s * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
-        inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        qw *= inv
-        qx *= inv
-        qy *= inv
-        qz *= inv
-        f0, f1, f2, f3 = n0, n1, n2, n3
-        if pz < 0.0:
-            pz = 0.0
-            vz = max(vz, 0.0)
-            if thrust1 + rest_force <= 0.0:
-                # Touch-down: the legs take the load; level the vehicle at its yaw and stop it.
-                grounded = True
-                vx = vy = vz = 0.0
-                wx = wy = wz = 0.0
-                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-    out = np.empty(_STATE)
-    out[0], out[1], out[2] = px, py, pz
-    out[3], out[4], out[5] = vx, vy, vz
-    out[6], out[7], out[8], out[9] = qw, qx, qy, qz
-    out[10], out[11], out[12] = wx, wy, wz
-    out[13], out[14], out[15], out[16] = f0, f1, f2, f3
-    out[17] = 1.0 if grounded else 0.0
-    return out
+    numba's on-disk cache notices edits to this file only; helpers from other modules
+    are compiled into ``_advance`` and a stale copy would be loaded after editing them
+    (numba issue #1833).  The cache key does include closure variables, so the kernel
+    closes over this fingerprint.
+    """
+    digest = hashlib.sha256()
+    for module in (attitude, motors):
+        try:
+            digest.update(Path(str(module.__file__)).read_bytes())
+        except (OSError, TypeError):
+            digest.update(module.__name__.encode())
+    return int.from_bytes(digest.digest()[:7], "little")
+
+
+def _make_advance(fingerprint: int) -> Any:
+    """The compiled multi-step kernel (a closure over ``fingerprint``, see above)."""
+
+    @njit(cache=True)
+    def _advance(
+        x0: np.ndarray,
+        p: np.ndarray,
+        gains: np.ndarray,
+        sw: float,
+        sx: float,
+        sy: float,
+        sz: float,
+        thrust_n: float,
+        yaw_rate: float,
+        armed: bool,
+        steps: int,
+    ) -> np.ndarray:
+        """``steps`` physics steps from state array ``x0`` (layout ``_STATE``); a new array."""
+        if fingerprint < 0:  # never true: ties numba's cache key to the helper modules
+            return x0.copy()
+        px, py, pz = x0[0], x0[1], x0[2]
+        vx, vy, vz = x0[3], x0[4], x0[5]
+        qw, qx, qy, qz = x0[6], x0[7], x0[8], x0[9]
+        wx, wy, wz = x0[10], x0[11], x0[12]
+        f0, f1, f2, f3 = x0[13], x0[14], x0[15], x0[16]
+        grounded = x0[17] != 0.0
+        dt = p[_DT]
+        eh = p[_EH]
+        ef = p[_EF]
+        arm = p[_ARM]
+        kyaw = p[_KYAW]
+        fmax = p[_FMAX]
+        # Net upward force on a level vehicle at rest, less its thrust.
+        rest_force = -p[_MASS] * p[_G] + p[_DZ] * p[_WZ]
+        for _ in range(steps):
+            thrust0 = f0 + f1 + f2 + f3
+            t0x, t0y, t0z = body_torque(f0, f1, f2, f3, arm, kyaw)
+            if armed:
+                if grounded:
+                    alx = aly = alz = 0.0
+                else:
+                    d = _derivative(
+                        vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p
+                    )
+                    alx, aly, alz = d[7], d[8], d[9]
+                rx, ry, rz = rate_setpoint(qw, qx, qy, qz, sw, sx, sy, sz, yaw_rate, gains)
+                cx, cy, cz = torque_command(
+                    wx, wy, wz, rx, ry, rz, alx, aly, alz, gains, p[_JX], p[_JY], p[_JZ]
+                )
+                c0, c1, c2, c3 = mix(thrust_n, cx, cy, cz, arm, kyaw, fmax)
+            else:
+                c0 = c1 = c2 = c3 = 0.0
+            n0 = rotor_thrust_after(f0, c0, ef)
+            n1 = rotor_thrust_after(f1, c1, ef)
+            n2 = rotor_thrust_after(f2, c2, ef)
+            n3 = rotor_thrust_after(f3, c3, ef)
+            if grounded:
+                if n0 + n1 + n2 + n3 + rest_force <= 0.0:
+                    f0, f1, f2, f3 = n0, n1, n2, n3
+                    continue
+                grounded = False
+            # Rotor thrust and torque at the RK4 stage times (exact lag under the held command).
+            thrust_c = c0 + c1 + c2 + c3
+            tcx, tcy, tcz = body_torque(c0, c1, c2, c3, arm, kyaw)
+            thrust_h = thrust_c + (thrust0 - thrust_c) * eh
+            thx = tcx + (t0x - tcx) * eh
+            thy = tcy + (t0y - tcy) * eh
+            thz = tcz + (t0z - tcz) * eh
+            thrust1 = n0 + n1 + n2 + n3
+            t1x, t1y, t1z = body_torque(n0, n1, n2, n3, arm, kyaw)
+
+            k1 = _derivative(vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p)
+            h = 0.5 * dt
+            v2x, v2y, v2z = vx + h * k1[0], vy + h * k1[1], vz + h * k1[2]
+            k2 = _derivative(
+                v2x, v2y, v2z,
+                qw + h * k1[3], qx + h * k1[4], qy + h * k1[5], qz + h * k1[6],
+                wx + h * k1[7], wy + h * k1[8], wz + h * k1[9],
+                thrust_h, thx, thy, thz, p,
+            )  # fmt: skip
+            v3x, v3y, v3z = vx + h * k2[0], vy + h * k2[1], vz + h * k2[2]
+            k3 = _derivative(
+                v3x, v3y, v3z,
+                qw + h * k2[3], qx + h * k2[4], qy + h * k2[5], qz + h * k2[6],
+                wx + h * k2[7], wy + h * k2[8], wz + h * k2[9],
+                thrust_h, thx, thy, thz, p,
+            )  # fmt: skip
+            v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+            k4 = _derivative(
+                v4x, v4y, v4z,
+                qw + dt * k3[3], qx + dt * k3[4], qy + dt * k3[5], qz + dt * k3[6],
+                wx + dt * k3[7], wy + dt * k3[8], wz + dt * k3[9],
+                thrust1, t1x, t1y, t1z, p,
+            )  # fmt: skip
+            s = dt / 6.0
+            px += s * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+            py += s * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+            pz += s * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
+            vx += s * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            vy += s * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            vz += s * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            qw += s * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            qx += s * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+            qy += s * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+            qz += s * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+            wx += s * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+            wy += s * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+            wz += s * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+            inv = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            qw *= inv
+            qx *= inv
+            qy *= inv
+            qz *= inv
+            f0, f1, f2, f3 = n0, n1, n2, n3
+            if pz < 0.0:
+                pz = 0.0
+                vz = max(vz, 0.0)
+                if thrust1 + rest_force <= 0.0:
+                    # Touch-down: the legs take the load; level the vehicle at its yaw and stop it.
+                    grounded = True
+                    vx = vy = vz = 0.0
+                    wx = wy = wz = 0.0
+                    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                    qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+        out = np.empty(_STATE)
+        out[0], out[1], out[2] = px, py, pz
+        out[3], out[4], out[5] = vx, vy, vz
+        out[6], out[7], out[8], out[9] = qw, qx, qy, qz
+        out[10], out[11], out[12] = wx, wy, wz
+        out[13], out[14], out[15], out[16] = f0, f1, f2, f3
+        out[17] = 1.0 if grounded else 0.0
+        return out
+
+    return _advance
+
+
+_advance = _make_advance(_helper_fingerprint())

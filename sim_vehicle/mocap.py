@@ -35,6 +35,8 @@ MAX_RATE_HZ = 500.0
 # Grid instants closer than this to a query time count as reached: simulated time is
 # usually a sum of float steps and lands a few ulps either side of k / rate.
 _TIME_TOLERANCE_S = 1e-9
+# Normals per block of pre-drawn noise (a multiple of the six each frame uses).
+_NOISE_BLOCK = 6 * 256
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,7 +157,7 @@ class MocapModel:
         The only source of randomness; same seed, same samples.
     """
 
-    __slots__ = ("_burst_end_s", "_next_frame", "_queue", "_rng", "config")
+    __slots__ = ("_burst_end_s", "_next_frame", "_noise", "_noise_at", "_queue", "_rng", "config")
 
     def __init__(self, config: MocapConfig, rng: np.random.Generator) -> None:
         if not isinstance(rng, np.random.Generator):
@@ -165,6 +167,10 @@ class MocapModel:
         self._next_frame = 0
         self._burst_end_s = -math.inf
         self._queue: deque[PoseSample] = deque()
+        # Standard normals drawn a block at a time (one draw per frame costs more than the
+        # rest of the frame); consumed six per frame in order, so still one seed -> one run.
+        self._noise: list[float] = []
+        self._noise_at = 0
 
     def next_capture_time_s(self) -> float:
         """Grid instant of the next frame not yet taken or skipped, s."""
@@ -184,11 +190,17 @@ class MocapModel:
         capture_time_s = frame / cfg.rate_hz
         if self._dropped(capture_time_s):
             return
-        noise = self._rng.standard_normal(6)
-        sigma_p = cfg.position_noise_m
+        i = self._noise_at
+        if i + 6 > len(self._noise):
+            self._noise = self._rng.standard_normal(_NOISE_BLOCK).tolist()
+            i = 0
+        n = self._noise
+        self._noise_at = i + 6
+        sp = cfg.position_noise_m
+        sa = cfg.attitude_noise_rad
         x, y, z = state.position_m
-        position = (x + sigma_p * noise[0], y + sigma_p * noise[1], z + sigma_p * noise[2])
-        attitude = _perturb(state.attitude, cfg.attitude_noise_rad * noise[3:6])
+        position = (x + sp * n[i], y + sp * n[i + 1], z + sp * n[i + 2])
+        attitude = _perturb(state.attitude, sa * n[i + 3], sa * n[i + 4], sa * n[i + 5])
         self._queue.append(PoseSample(capture_time_s, position, attitude, frame))
 
     def due(self, time_s: float) -> list[PoseSample]:
@@ -213,9 +225,9 @@ class MocapModel:
         return False
 
 
-def _perturb(q: Quaternion, rotation_rad: np.ndarray) -> Quaternion:
-    """``q * exp(r / 2)``: ``q`` turned by the small body-frame rotation vector ``r``, unit, ``w >= 0``."""
-    rx, ry, rz = float(rotation_rad[0]), float(rotation_rad[1]), float(rotation_rad[2])
+def _perturb(q: Quaternion, rx: float, ry: float, rz: float) -> Quaternion:
+    """``q * exp(r / 2)``: ``q`` turned by the small body-frame rotation vector ``r`` (rad),
+    unit, ``w >= 0``."""
     angle = math.sqrt(rx * rx + ry * ry + rz * rz)
     if angle > 0.0:
         s = math.sin(0.5 * angle) / angle

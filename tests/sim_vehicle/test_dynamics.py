@@ -279,6 +279,23 @@ def test_that_thrust_above_weight_lifts_off_and_climbs(profile: VehicleProfile) 
     assert abs(state.position_m[0]) < 1e-9 and abs(state.position_m[1]) < 1e-9
 
 
+@pytest.mark.parametrize(("weights", "lifts_off"), [(0.998, False), (1.002, True)])
+def test_that_lift_off_happens_exactly_when_thrust_exceeds_weight(
+    profile: VehicleProfile, weights: float, lifts_off: bool
+) -> None:
+    # Fixture
+    quad = Quadrotor(profile)
+    thrust = profile.normalized_thrust(weights * profile.mass_kg * G)
+    setpoint = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), thrust)
+
+    # Test
+    state = quad.advance(quad.initial_state(), setpoint, 1.0)
+
+    # Assert
+    assert state.on_ground is not lifts_off
+    assert (state.position_m[2] > 0.0) is lifts_off
+
+
 def test_that_a_dropped_vehicle_never_goes_below_the_floor_and_comes_to_rest(
     profile: VehicleProfile,
 ) -> None:

@@ -115,6 +115,8 @@ def test_that_noise_has_the_configured_statistics(state: RigidBodyState) -> None
     assert np.std(positions, axis=0) == pytest.approx([0.003] * 3, rel=0.03)
     assert np.abs(np.mean(positions, axis=0)).max() < 1e-4
     assert np.std(rotations_rad, axis=0) == pytest.approx([0.004] * 3, rel=0.03)
+    correlations = np.corrcoef(np.hstack((positions, rotations_rad)).T)
+    assert np.abs(correlations - np.eye(6)).max() < 0.05  # white and independent per axis
     assert np.abs(np.mean(rotations_rad, axis=0)).max() < 1e-4
     assert all(abs(math.fsum(c * c for c in s.attitude) - 1.0) < 1e-12 for s in samples)
     assert all(s.attitude[0] >= 0.0 for s in samples)
