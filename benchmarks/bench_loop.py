@@ -1,0 +1,141 @@
+"""Offboard loop benchmarks: lockstep speed and real-time pose-to-command latency.
+
+Run:  python benchmarks/bench_loop.py        (about a minute; not part of the tests)
+
+* Lockstep speed: simulated seconds per wall second flying hover and
+  trajectory 2 against the emulator process at 200 Hz mocap/control and 1 kHz
+  physics, full UDP round trip (process start-up excluded).  Reference, same
+  run: a bare pymavlink ping-pong over the same loopback (one ATT_POS_MOCAP +
+  TIMESYNC out, one SET_ATTITUDE_TARGET + TIMESYNC back, no physics, no
+  control), the floor any lockstep design on this codec and socket pays.
+* Latency: real-time mode at 200 Hz, time from the pose datagram's arrival to
+  the command datagram's send, median and p99.  Reference, same run: the same
+  measure for a bare echo that parses the pose and packs a command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flight.mission import MocapSpec, load_mission  # noqa: E402
+from flight.runner import RunOptions, fly  # noqa: E402
+
+
+def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
+    mission = load_mission(ROOT / "missions" / f"{name}.yaml")
+    em = mission.emulator
+    mocap = dataclasses.replace(em.mocap, rate_hz=rate_hz)
+    return dataclasses.replace(mission, emulator=dataclasses.replace(em, mocap=mocap, physics_rate_hz=1000.0))
+
+
+def lockstep_speed(name: str, rate_hz: float, out: Path) -> tuple[float, float, int]:
+    mission = _mission_at(name, rate_hz)
+    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / f"{name}-{rate_hz:g}"))
+    ticks = summary["samples"]
+    return summary["duration_s"], summary["wall_time_s"], ticks
+
+
+def raw_ping_pong(ticks: int) -> float:
+    """Wall seconds per round trip of a bare pymavlink lockstep exchange over loopback UDP."""
+    a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    a.bind(("127.0.0.1", 0))
+    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    b.bind(("127.0.0.1", 0))
+    addr_a, addr_b = a.getsockname(), b.getsockname()
+
+    def echo() -> None:
+        mav = mavlink2.MAVLink(None, 1, 191)
+        for _ in range(ticks):
+            data, _ = b.recvfrom(65535)
+            msgs = mav.parse_buffer(data)
+            ts = msgs[-1].ts1
+            out = mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(mav)
+            out += mav.timesync_encode(ts, ts).pack(mav)
+            b.sendto(out, addr_a)
+
+    thread = threading.Thread(target=echo)
+    thread.start()
+    mav = mavlink2.MAVLink(None, 1, 1)
+    start = time.perf_counter()
+    for k in range(ticks):
+        out = mav.att_pos_mocap_encode(k, [1, 0, 0, 0], 0.0, 0.0, -1.0).pack(mav)
+        out += mav.timesync_encode(0, k + 1).pack(mav)
+        a.sendto(out, addr_b)
+        data, _ = a.recvfrom(65535)
+        mav.parse_buffer(data)
+    elapsed = time.perf_counter() - start
+    thread.join()
+    a.close()
+    b.close()
+    return elapsed / ticks
+
+
+def realtime_latency(out: Path) -> list[float]:
+    mission = _mission_at("go2waypoint", 200.0)
+    captured: list[list[float]] = []
+
+    def keep(flight) -> None:  # type: ignore[no-untyped-def]
+        captured.append(flight._result.latencies_s)  # noqa: SLF001
+
+    fly(mission, RunOptions(lockstep=False, speed=1.0, run_dir=out / "latency"), on_flight=keep)
+    return captured[0]
+
+
+def raw_latency(samples: int) -> list[float]:
+    mav = mavlink2.MAVLink(None, 1, 1)
+    packet = mav.att_pos_mocap_encode(0, [1, 0, 0, 0], 0.0, 0.0, -1.0).pack(mav)
+    rx = mavlink2.MAVLink(None, 1, 191)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    out = []
+    for _ in range(samples):
+        sock.sendto(packet, sock.getsockname())
+        data, _ = sock.recvfrom(65535)
+        t0 = time.perf_counter()
+        rx.parse_buffer(data)
+        cmd = rx.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(rx)
+        sock.sendto(cmd, sink.getsockname())
+        out.append(time.perf_counter() - t0)
+        sink.recvfrom(65535)
+    return out
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+def main() -> None:
+    out = Path("/tmp") / f"bench-loop-{int(time.time())}"
+    print("Lockstep speed (200 Hz mocap/control, 1 kHz physics, UDP round trip, start-up excluded)")
+    print(f"{'mission':<14}{'sim s':>8}{'wall s':>8}{'x real time':>13}{'us/tick':>9}{'raw us/tick':>13}{'ratio':>7}")
+    for name in ("hover", "trajectory2"):
+        sim_s, wall_s, ticks = lockstep_speed(name, 200.0, out)
+        raw = raw_ping_pong(min(ticks, 5000))
+        per_tick = wall_s / max(ticks, 1)
+        print(f"{name:<14}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
+    print()
+    print("Real-time loop at 200 Hz: pose datagram in -> command datagram out")
+    ours = realtime_latency(out)
+    raw = raw_latency(len(ours))
+    print(f"{'':<10}{'median ms':>10}{'p99 ms':>9}{'samples':>9}")
+    print(f"{'ours':<10}{statistics.median(ours) * 1e3:10.3f}{_pct(ours, 0.99) * 1e3:9.3f}{len(ours):9d}")
+    print(f"{'raw echo':<10}{statistics.median(raw) * 1e3:10.3f}{_pct(raw, 0.99) * 1e3:9.3f}{len(raw):9d}")
+    print(f"ratio ours/raw (median): {statistics.median(ours) / statistics.median(raw):.2f}")
+
+
+if __name__ == "__main__":
+    main()
