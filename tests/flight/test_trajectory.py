@@ -331,3 +331,20 @@ def test_that_sample_refuses_nan_time() -> None:
     # Test / Assert
     with pytest.raises(ValueError, match="NaN"):
         traj.sample(float("nan"))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_that_time_scaling_equals_rebuilding_with_scaled_times(kind: str) -> None:
+    # Fixture
+    times = segment_times_from_speed(ZIGZAG, 1.0)
+    scaled = build(kind, ZIGZAG, times * 1.7)
+
+    # Test
+    stretched = build(kind, ZIGZAG, times).time_scaled(1.7)
+
+    # Assert: same knots, same polynomials (velocity / 1.7, acceleration / 1.7^2)
+    np.testing.assert_allclose(stretched.knots_s, scaled.knots_s, rtol=1e-14)
+    t = np.linspace(0, scaled.duration_s, 301)
+    for d in range(5):
+        np.testing.assert_allclose(stretched.evaluate(t, d), scaled.evaluate(t, d), rtol=1e-8,
+                                   atol=1e-9)
