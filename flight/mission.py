@@ -328,7 +328,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
 def _route(src: str, data: Mapping[str, Any], base: Path) -> RouteSpec:
     r = _Reader(src, data, "route.", {"waypoints", "world", "start", "goal", "planner", "resolution_m", "margin_m"})
     if r.has("waypoints"):
-        if r.has("world") or r.has("goal"):
+        if r.has("world") or r.has("start") or r.has("goal"):
             raise ConfigError(src, "route", "give either waypoints or world + start + goal, not both", "remove one of them")
         raw = data["waypoints"]
         if not isinstance(raw, (list, tuple)):
