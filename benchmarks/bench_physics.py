@@ -227,7 +227,10 @@ def _first_call_cost(cache_dir: str) -> float:
 
 
 def _import_cost() -> float:
-    code = "import time; t = time.perf_counter(); import sim_vehicle.dynamics; print(time.perf_counter() - t)"
+    code = (
+        "import time; t = time.perf_counter(); import sim_vehicle.dynamics; "
+        "print(time.perf_counter() - t)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return float(out.stdout.strip())
 
@@ -252,7 +255,8 @@ def main() -> None:
     print(f"import sim_vehicle.dynamics (numba included): {_import_cost() * 1e3:.0f} ms")
     print(f"first-call JIT: cold cache {cold * 1e3:.0f} ms, warm on-disk cache {warm * 1e3:.0f} ms")
     print(
-        f"vehicle {profile.name}, advance of one 5 ms control tick, attitude loop every physics step"
+        f"vehicle {profile.name}, advance of one 5 ms control tick, "
+        "attitude loop every physics step"
     )
     for rate, steps in ((1000.0, [5]), (500.0, [2, 3])):
         quad = Quadrotor(profile, physics_rate_hz=rate)
@@ -261,7 +265,8 @@ def main() -> None:
         fast = min(_time_loop(quad, start, setpoints, steps) for _ in range(3))
         slow = _time_loop(reference, start, setpoints[:ref_ticks], steps)
         print(
-            f"  {rate:6.0f} Hz physics: numba {fast * 1e6:6.2f} us/tick ({0.005 / fast:7.0f}x real time)"
+            f"  {rate:6.0f} Hz physics: numba {fast * 1e6:6.2f} us/tick "
+            f"({0.005 / fast:7.0f}x real time)"
             f" | numpy reference {slow * 1e6:8.1f} us/tick ({0.005 / slow:5.1f}x)"
             f" | speed-up {slow / fast:5.0f}x"
         )
@@ -277,7 +282,8 @@ def main() -> None:
         mocap.due(now)
     both = (time.perf_counter() - t0) / n
     print(
-        f"  advance + 200 Hz mocap capture/due: {both * 1e6:6.2f} us/tick ({0.005 / both:7.0f}x real time)"
+        f"  advance + 200 Hz mocap capture/due: {both * 1e6:6.2f} us/tick "
+        f"({0.005 / both:7.0f}x real time)"
     )
 
 

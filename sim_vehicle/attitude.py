@@ -1,4 +1,4 @@
-"""The emulated autopilot's onboard attitude controller (PX4 ``mc_att_control`` + ``mc_rate_control``).
+"""The emulated autopilot's onboard attitude controller (PX4 mc_att_control + mc_rate_control).
 
 Cascade, run at the physics rate with the command held over each step:
 
@@ -122,7 +122,10 @@ class AttitudeGains:
         )
 
     def as_array(self) -> np.ndarray:
-        """The float64 array the kernels take: K_a, K_r, K_d, max rate (x, y, z each), yaw weight."""
+        """The float64 array the kernels take.
+
+        K_a, K_r, K_d, max rate (x, y, z each), then the yaw weight: 13 values.
+        """
         return np.array(
             (
                 *self.attitude_p_1_s,

@@ -62,9 +62,10 @@ MIN_PHYSICS_RATE_HZ = 500.0
 """Slowest physics rate accepted, Hz (the issue's floor; the attitude loop is tuned for it)."""
 
 # Layout of the parameter array handed to the kernel.
-_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ, _ARM, _KYAW, _FMAX, _DT, _EH, _EF = range(
-    17
-)
+# mass, gravity, inertia xyz, drag xyz, wind xyz, rotor offset d, yaw torque per thrust,
+# f_max per rotor, dt, rotor lag decay over dt/2 and over dt.
+(_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ) = range(11)
+(_ARM, _KYAW, _FMAX, _DT, _EH, _EF) = range(11, 17)
 _PARAMS = 17
 # Layout of the state array: position 0-2, velocity 3-5, quaternion 6-9, rates 10-12,
 # rotor thrusts 13-16, on_ground 17 (0.0 or 1.0).
@@ -164,7 +165,8 @@ class Quadrotor:
     ) -> None:
         if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
             raise ValueError(
-                f"physics_rate_hz must be a finite rate >= {MIN_PHYSICS_RATE_HZ:g} Hz, got {physics_rate_hz}"
+                f"physics_rate_hz must be a finite rate >= {MIN_PHYSICS_RATE_HZ:g} Hz, "
+                f"got {physics_rate_hz}"
             )
         wind = tuple(float(w) for w in wind_m_s)
         if len(wind) != 3 or not all(math.isfinite(w) for w in wind):
@@ -197,10 +199,10 @@ class Quadrotor:
     def steps(self, duration_s: float) -> int:
         """Number of whole physics steps ``advance`` takes for ``duration_s``.
 
-        ``round(duration_s * physics_rate_hz)``: each call rounds on its own, with no
-        remainder carried to the next, so a caller keeping simulated time should add
-        ``steps(d) * physics_dt_s``.  Durations that are multiples of the step (the
-        intended use) are exact.
+        ``round(duration_s * physics_rate_hz)`` (halves to even): each call rounds on
+        its own, with no remainder carried to the next, so a caller keeping simulated
+        time should add ``steps(d) * physics_dt_s``.  Durations that are multiples of
+        the step (the intended use) are exact.
         """
         if not duration_s >= 0.0 or not math.isfinite(duration_s):
             raise ValueError(f"duration_s must be finite and >= 0, got {duration_s}")
@@ -316,8 +318,9 @@ class Quadrotor:
 def compile_kernels() -> None:
     """Compile (or load from numba's on-disk cache) the physics kernels now.
 
-    Otherwise the first :meth:`Quadrotor.advance` of the process pays it: about a
-    second or more on a cold cache, a few hundred milliseconds from the cache.
+    Otherwise the first :meth:`Quadrotor.advance` of the process pays it: 2-4 s with
+    a cold cache, 0.3-0.7 s from the on-disk cache on the 2-core reference machine
+    (plus about 0.3-0.5 s to import numba).
     """
     params = np.zeros(_PARAMS)
     params[_MASS] = 1.0

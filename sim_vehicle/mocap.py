@@ -86,7 +86,8 @@ class MocapConfig:
                 raise ValueError(f"mocap {name} must be finite, got {value!r}")
         if not MIN_RATE_HZ <= self.rate_hz <= MAX_RATE_HZ:
             raise ValueError(
-                f"mocap rate_hz must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, got {self.rate_hz}"
+                f"mocap rate_hz must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, "
+                f"got {self.rate_hz}"
             )
         for name in ("position_noise_m", "attitude_noise_rad", "latency_s"):
             if getattr(self, name) < 0:
@@ -204,7 +205,10 @@ class MocapModel:
         self._queue.append(PoseSample(capture_time_s, position, attitude, frame))
 
     def due(self, time_s: float) -> list[PoseSample]:
-        """Frames whose ``capture_time_s + latency_s <= time_s``, oldest first, removed from the queue."""
+        """Frames with ``capture_time_s + latency_s <= time_s`` (s), oldest first.
+
+        They are removed from the queue: each frame is delivered once.
+        """
         limit = time_s - self.config.latency_s + _TIME_TOLERANCE_S
         out: list[PoseSample] = []
         queue = self._queue

@@ -385,7 +385,8 @@ def test_that_the_setpoint_quaternion_need_not_be_unit(
 
     # Test
     unit = quad.advance(start, AttitudeSetpoint(q, 0.5), 0.2)
-    scaled = quad.advance(start, AttitudeSetpoint(tuple(-3.0 * c for c in q), 0.5), 0.2)  # type: ignore[arg-type]
+    scaled_q = (-3.0 * q[0], -3.0 * q[1], -3.0 * q[2], -3.0 * q[3])
+    scaled = quad.advance(start, AttitudeSetpoint(scaled_q, 0.5), 0.2)
 
     # Assert
     assert scaled.attitude == pytest.approx(unit.attitude, abs=1e-12)
@@ -478,6 +479,67 @@ def test_that_the_kernel_matches_the_numpy_reference_of_the_benchmark(nano: Vehi
         "rotor_thrust_n",
     ):
         assert getattr(fast, field) == pytest.approx(getattr(slow, field), abs=1e-9), field
+
+
+angles = st.floats(-0.6, 0.6)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    name=st.sampled_from(["nano", "px4_quad"]),
+    height_m=st.one_of(st.just(0.0), st.floats(0.0, 3.0)),
+    velocity_m_s=st.tuples(*[st.floats(-3.0, 3.0)] * 3),
+    euler_rad=st.tuples(angles, angles, st.floats(-3.1, 3.1)),
+    rates_rad_s=st.tuples(*[st.floats(-4.0, 4.0)] * 3),
+    rotor_fraction=st.tuples(*[st.floats(0.0, 1.0)] * 4),
+    setpoint_euler_rad=st.tuples(angles, angles, st.floats(-3.1, 3.1)),
+    thrust=st.floats(0.0, 1.0),
+    yaw_rate=st.one_of(st.none(), st.floats(-2.0, 2.0)),
+    armed=st.booleans(),
+)
+def test_that_any_flight_keeps_the_state_physical(
+    name: str,
+    height_m: float,
+    velocity_m_s: tuple[float, float, float],
+    euler_rad: tuple[float, float, float],
+    rates_rad_s: tuple[float, float, float],
+    rotor_fraction: tuple[float, float, float, float],
+    setpoint_euler_rad: tuple[float, float, float],
+    thrust: float,
+    yaw_rate: float | None,
+    armed: bool,
+) -> None:
+    # Fixture
+    profile = load_vehicle(name)
+    quad = Quadrotor(profile)
+    f_max = profile.max_thrust_n / 4
+    on_ground = height_m == 0.0
+    state = RigidBodyState(
+        position_m=(0.0, 0.0, height_m),
+        velocity_m_s=(0.0, 0.0, 0.0) if on_ground else velocity_m_s,
+        attitude=quaternion_from_euler(0.0, 0.0, euler_rad[2])
+        if on_ground
+        else quaternion_from_euler(*euler_rad),
+        angular_velocity_rad_s=(0.0, 0.0, 0.0) if on_ground else rates_rad_s,
+        rotor_thrust_n=tuple(f * f_max for f in rotor_fraction),  # type: ignore[arg-type]
+        on_ground=on_ground,
+    )
+    setpoint = (
+        AttitudeSetpoint(quaternion_from_euler(*setpoint_euler_rad), thrust, yaw_rate)
+        if armed
+        else None
+    )
+
+    # Test / Assert
+    for _ in range(20):
+        state = quad.advance(state, setpoint, 0.005)
+        assert state.position_m[2] >= 0.0
+        assert math.fsum(c * c for c in state.attitude) == pytest.approx(1.0, abs=1e-12)
+        assert all(0.0 <= f <= f_max for f in state.rotor_thrust_n)
+        assert all(math.isfinite(v) for v in (*state.position_m, *state.velocity_m_s))
+        if state.on_ground:
+            assert state.position_m[2] == 0.0
+            assert state.velocity_m_s == (0.0, 0.0, 0.0)
 
 
 # --- mixer ------------------------------------------------------------------------------------
