@@ -1,5 +1,8 @@
 """Graph search on an occupancy grid: Dijkstra and A*, from an exact start point to an exact goal point.
 
+:func:`plan_route` goes from a world to flyable waypoints; :func:`check_waypoints_free`
+(defined in :mod:`flight.simplify`) is re-exported here beside it.
+
 Frame and units: ENU world frame, z up, metres.
 
 The graph is the grid's free voxels, each joined to its 26 neighbours (or 6)
@@ -41,8 +44,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from flight.errors import PlanningError
-from flight.occupancy import OccupancyGrid, segment_box_distance_m
-from flight.simplify import simplify_path
+from flight.occupancy import OccupancyGrid
+from flight.simplify import check_waypoints_free, simplify_path
 from flight.world import World
 
 __all__ = [
@@ -489,46 +492,3 @@ def plan_route(world: World, start_m: ArrayLike, goal_m: ArrayLike, *, planner: 
     result = plan(grid, start_m, goal_m, planner=planner, connectivity=connectivity)
     waypoints = simplify_path(grid, result.path_m, tolerance_m=grid.move_tolerance_m(connectivity))
     return RouteResult(grid=grid, plan=result, waypoints_m=waypoints, grid_build_time_s=built)
-
-
-def check_waypoints_free(world: World, waypoints_m: ArrayLike, margin_m: float, *,
-                         check_segments: bool = False, tolerance_m: float = 0.0) -> None:
-    """Refuse a waypoint list that puts the vehicle out of bounds or inside an inflated block.
-
-    ``waypoints_m`` is ``(W, 3)`` ENU, m.  Each waypoint must lie within the world
-    bounds and at least ``margin_m`` (m) from every block.  With
-    ``check_segments``, every straight segment between consecutive waypoints must
-    also keep ``margin_m - tolerance_m`` from every block (``tolerance_m`` =
-    ``grid.move_tolerance_m()`` accepts a :func:`plan_route` result).
-
-    Raises
-    ------
-    PlanningError
-        Naming the first offending waypoint (or segment) by index and position.
-    """
-    points = np.atleast_2d(np.asarray(waypoints_m, dtype=float))
-    if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
-        raise PlanningError(f"waypoints must be an (N, 3) array of finite x, y, z in m, got shape {points.shape}")
-    inside = world.contains(points)
-    boxes = world.blocks_array()
-    for i, p in enumerate(points):
-        if not inside[i]:
-            raise PlanningError(f"waypoint {i} {_fmt(p)} is outside the bounds of world '{world.name}' {list(world.bounds_m)}")
-        if boxes.shape[0]:
-            dist = np.sqrt(np.sum(np.maximum(np.maximum(boxes[:, 0::2] - p, 0.0), p - boxes[:, 1::2]) ** 2, axis=1))
-            block = int(np.argmin(dist))
-            if dist[block] < margin_m:
-                raise PlanningError(
-                    f"waypoint {i} {_fmt(p)} is inside the {margin_m:.3f} m safety margin of block {block} "
-                    f"{list(world.blocks[block].extents_m)} ({dist[block]:.3f} m from it)"
-                )
-    if check_segments and boxes.shape[0]:
-        for i in range(len(points) - 1):
-            dist = segment_box_distance_m(points[i], points[i + 1], boxes)
-            block = int(np.argmin(dist))
-            if dist[block] < margin_m - tolerance_m - 1e-9:
-                raise PlanningError(
-                    f"the segment from waypoint {i} {_fmt(points[i])} to waypoint {i + 1} {_fmt(points[i + 1])} "
-                    f"passes {dist[block]:.3f} m from block {block} {list(world.blocks[block].extents_m)}, "
-                    f"inside the {margin_m:.3f} m safety margin"
-                )

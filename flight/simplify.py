@@ -1,4 +1,4 @@
-"""From a grid path to flyable waypoints, and a collision check for the trajectory flown through them.
+"""From a grid path to flyable waypoints; checks for waypoint lists and for the trajectory flown through them.
 
 Frame and units: ENU world frame, z up, metres; times in seconds.
 
@@ -17,9 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from flight.occupancy import OccupancyGrid
+from flight.errors import PlanningError
+from flight.occupancy import OccupancyGrid, segment_box_distance_m
+from flight.world import World
 
-__all__ = ["TrajectoryCollision", "first_collision", "simplify_path"]
+__all__ = ["TrajectoryCollision", "check_waypoints_free", "first_collision", "simplify_path"]
 
 
 def simplify_path(grid: OccupancyGrid, path_m: ArrayLike, *, tolerance_m: float | None = None) -> NDArray[np.float64]:
@@ -104,3 +106,50 @@ def first_collision(grid: OccupancyGrid, times_s: ArrayLike, positions_m: ArrayL
         return None
     i = int(bad[0])
     return TrajectoryCollision(float(t[i]), (float(p[i, 0]), float(p[i, 1]), float(p[i, 2])), float(clearance[i]), i)
+
+
+def _fmt(p: NDArray[np.float64]) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in p) + ") m"
+
+
+def check_waypoints_free(world: World, waypoints_m: ArrayLike, margin_m: float, *,
+                         check_segments: bool = False, tolerance_m: float = 0.0) -> None:
+    """Refuse a waypoint list that puts the vehicle out of bounds or inside an inflated block.
+
+    ``waypoints_m`` is ``(W, 3)`` ENU, m.  Each waypoint must lie within the world
+    bounds and at least ``margin_m`` (m) from every block.  With
+    ``check_segments``, every straight segment between consecutive waypoints must
+    also keep ``margin_m - tolerance_m`` from every block (``tolerance_m`` =
+    ``grid.move_tolerance_m()`` accepts a :func:`plan_route` result).
+
+    Raises
+    ------
+    PlanningError
+        Naming the first offending waypoint (or segment) by index and position.
+    """
+    points = np.atleast_2d(np.asarray(waypoints_m, dtype=float))
+    if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
+        raise PlanningError(f"waypoints must be an (N, 3) array of finite x, y, z in m, got shape {points.shape}")
+    inside = world.contains(points)
+    boxes = world.blocks_array()
+    for i, p in enumerate(points):
+        if not inside[i]:
+            raise PlanningError(f"waypoint {i} {_fmt(p)} is outside the bounds of world '{world.name}' {list(world.bounds_m)}")
+        if boxes.shape[0]:
+            dist = np.sqrt(np.sum(np.maximum(np.maximum(boxes[:, 0::2] - p, 0.0), p - boxes[:, 1::2]) ** 2, axis=1))
+            block = int(np.argmin(dist))
+            if dist[block] < margin_m:
+                raise PlanningError(
+                    f"waypoint {i} {_fmt(p)} is inside the {margin_m:.3f} m safety margin of block {block} "
+                    f"{list(world.blocks[block].extents_m)} ({dist[block]:.3f} m from it)"
+                )
+    if check_segments and boxes.shape[0]:
+        for i in range(len(points) - 1):
+            dist = segment_box_distance_m(points[i], points[i + 1], boxes)
+            block = int(np.argmin(dist))
+            if dist[block] < margin_m - tolerance_m - 1e-9:
+                raise PlanningError(
+                    f"the segment from waypoint {i} {_fmt(points[i])} to waypoint {i + 1} {_fmt(points[i + 1])} "
+                    f"passes {dist[block]:.3f} m from block {block} {list(world.blocks[block].extents_m)}, "
+                    f"inside the {margin_m:.3f} m safety margin"
+                )

@@ -18,13 +18,13 @@ from flight.errors import PlanningError
 from flight.occupancy import OccupancyGrid
 from flight.planning import (
     astar,
-    check_waypoints_free,
     dijkstra,
     lattice_offsets,
     plan,
     plan_route,
     search_voxels,
 )
+from flight.simplify import check_waypoints_free
 from flight.world import Block, World
 
 
