@@ -8,8 +8,10 @@ not be reached.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
+import math
 import signal
 import sys
 import time
@@ -18,9 +20,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from flight.errors import ConfigError, FlightError, LinkTimeout
+from flight.errors import ConfigError, FlightError, InfeasibleTrajectory, LinkTimeout, PlanningError
+from flight.flightplan import FlightPlan, make_flight_plan
 from flight.metrics import format_tables
-from flight.mission import Mission, check_flight_volume, load_mission
+from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
+from flight.world import load_world
 from flight.offboard import OffboardFlight, Phase
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
 from flight.vehicle import bundled_vehicle_names, load_vehicle
@@ -53,28 +57,79 @@ def build_parser() -> argparse.ArgumentParser:
     fly_p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                        help="how long to wait for the vehicle's first HEARTBEAT")
 
+    plan_p = sub.add_parser(
+        "plan", help="plan a mission (or a world from start to goal) without flying",
+        description="Plan without flying: path cost, waypoints, nodes expanded, planning time and the trajectory. "
+                    "Give a MISSION, or --world with --start and --goal.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    plan_p.add_argument("mission", type=Path, nargs="?", default=None, help="mission YAML file")
+    plan_p.add_argument("--world", type=Path, default=None, help="world file (our YAML, or MEAM 620 / RotorPy JSON)")
+    plan_p.add_argument("--start", type=_point, default=None, metavar="X,Y,Z", help="start point, m (with --world)")
+    plan_p.add_argument("--goal", type=_point, default=None, metavar="X,Y,Z", help="goal point, m (with --world)")
+    plan_p.add_argument("--resolution", type=float, default=0.1, metavar="M", help="grid resolution (with --world)")
+    plan_p.add_argument("--margin", type=float, default=0.2, metavar="M", help="safety margin around obstacles (with --world)")
+    plan_p.add_argument("--kind", default="quintic", choices=["quintic", "cubic", "minsnap"], help="trajectory kind (with --world)")
+    plan_p.add_argument("--planner", default=None, choices=["astar", "dijkstra"], help="override the mission's planner")
+    plan_p.add_argument("--vehicle", metavar="NAME|FILE", default=None, help="vehicle profile for the trajectory limits")
+    plan_p.add_argument("--json", action="store_true", help="print the plan as JSON")
+    plan_p.add_argument("--samples", type=int, default=None, metavar="N", help="with --json: N uniform trajectory samples")
+
     report_p = sub.add_parser("report", help="print Tables I and II of one or more run directories")
     report_p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
     report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     return parser
 
 
+def _point(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got '{text}'") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got '{text}'")
+    return values  # type: ignore[return-value]
+
+
+def _glue_negative_points(argv: list[str]) -> list[str]:
+    """``--start -1,2,3`` as ``--start=-1,2,3`` (argparse reads a leading minus as an option)."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in ("--start", "--goal") and i + 1 < len(argv) and argv[i + 1][:1] == "-" and "," in argv[i + 1]:
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``flight``; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_glue_negative_points(list(sys.argv[1:] if argv is None else argv)))
     logging.basicConfig(level=args.log_level, format="%(name)s: %(message)s")
     try:
         if args.command == "fly":
             return _fly(args)
         if args.command == "report":
             return _report(args)
+        if args.command == "plan":
+            return _plan(args)
     except ConfigError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
+        return 2
+    except (PlanningError, InfeasibleTrajectory) as exc:
+        where = f"{args.mission}: " if getattr(args, "mission", None) and str(args.mission) not in str(exc) else ""
+        print(f"flight: error: {where}{exc}", file=sys.stderr)
         return 2
     except FlightError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # Output piped into `head` and closed: not an error of ours.
+        sys.stderr.close()
+        return 0
     parser.error(f"unknown command {args.command}")
     return 2
 
@@ -129,12 +184,11 @@ def _fly(args: argparse.Namespace) -> int:
         if not speed > 0:
             raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give 'max' or a factor such as 1")
         lockstep = bool(args.lockstep)
+    plan = make_flight_plan(mission)
     run_dir = args.run_dir or new_run_dir(mission)
     options = RunOptions(connect=args.connect, lockstep=lockstep, speed=speed, run_dir=run_dir,
                          connect_timeout_s=args.connect_timeout)
-    from flight.runner import build_trajectory
-
-    status = _Status(build_trajectory(mission).duration_s)
+    status = _Status(plan.trajectory.duration_s)
     flights: list[OffboardFlight] = []
 
     def interrupt(signum: int, frame: FrameType | None) -> None:
@@ -145,7 +199,7 @@ def _fly(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        summary = fly(mission, options, on_tick=status, on_flight=flights.append)
+        summary = fly(mission, options, on_tick=status, on_flight=flights.append, plan=plan)
     except LinkTimeout as exc:
         status.close()
         print(f"flight: error: {connect_error_message(exc, args.connect or 'the bundled emulator')}", file=sys.stderr)
@@ -183,3 +237,56 @@ def _report(args: argparse.Namespace) -> int:
     else:
         print(format_tables(runs), end="")
     return 0
+
+
+def _plan_mission(args: argparse.Namespace) -> Mission:
+    if args.mission is not None:
+        if args.world is not None or args.start is not None or args.goal is not None:
+            raise ConfigError("flight plan", "--world", "give a MISSION or --world/--start/--goal, not both", "drop one of them")
+        return _load(args)
+    if args.world is None or args.start is None or args.goal is None:
+        raise ConfigError("flight plan", "--world", "needs a MISSION, or all of --world, --start and --goal", "e.g. flight plan --world map.json --start 0,0,1 --goal 5,5,1")
+    world = load_world(args.world)
+    vehicle = load_vehicle(args.vehicle or "nano")
+    # Plan on the map's own bounds: a map is not bound to one lab's flight volume.
+    vehicle = dataclasses.replace(vehicle, flight_volume_m=tuple(world.bounds_m))
+    data = {
+        "name": Path(args.world).stem,
+        "vehicle": args.vehicle or "nano",
+        "route": {"world": str(Path(args.world).resolve()), "start": list(args.start), "goal": list(args.goal),
+                  "resolution_m": args.resolution, "margin_m": args.margin},
+        "filter": {"method": "line_of_sight"},
+        "trajectory": {"kind": args.kind, "allocation": "limits", "time_scaling": "auto"},
+    }
+    return mission_from_mapping(data, Path(args.world), vehicle=vehicle)
+
+
+def _plan(args: argparse.Namespace) -> int:
+    mission = _plan_mission(args)
+    if args.samples is not None and args.samples < 2:
+        raise ConfigError("--samples", "samples", f"needs at least 2, got {args.samples}", "give e.g. --samples 200")
+    plan = make_flight_plan(mission, planner=args.planner)
+    doc = plan.to_json(mission, args.samples)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    _print_plan(mission, plan, doc)
+    return 0
+
+
+def _print_plan(mission: Mission, plan: FlightPlan, doc: dict[str, Any]) -> None:
+    if plan.route is not None:
+        r = plan.route
+        print(f"plan: {mission.name} ({r.plan.planner}, {r.plan.connectivity}-connected, "
+              f"{r.grid.resolution_m:g} m grid, {r.grid.margin_m:g} m margin, grid {'x'.join(map(str, r.grid.shape))})")
+    else:
+        print(f"plan: {mission.name} (explicit waypoints, filter {mission.filter.method})")
+    print(f"  path cost        {doc['cost_m']:.3f} m ({len(doc['path'])} points)")
+    print(f"  waypoints        {len(doc['waypoints'])}" + (f" ({plan.repairs} added to keep the curve clear)" if plan.repairs else ""))
+    print(f"  nodes expanded   {doc['nodes_expanded']}")
+    print(f"  planning time    {doc['planning_time_s']:.4f} s" + (f" (grid build {doc['grid_build_time_s']:.3f} s)" if "grid_build_time_s" in doc else ""))
+    print(f"  trajectory       {plan.trajectory.kind}, {doc['trajectory_duration_s']:.2f} s; peaks: speed "
+          f"{doc['peak_speed_m_s']:.2f} m/s, acceleration {doc['peak_acceleration_m_s2']:.2f} m/s^2, "
+          f"tilt {doc['peak_tilt_deg']:.1f} deg, thrust {100 * doc['peak_thrust_ratio']:.0f} % of available")
+    for i, (p, t) in enumerate(zip(doc["waypoints"], doc["knots_s"])):
+        print(f"    {i:3d}  t={t:7.2f} s  [{p[0]:7.3f}, {p[1]:7.3f}, {p[2]:7.3f}]")

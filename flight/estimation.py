@@ -32,7 +32,7 @@ class EstimatorConfig:
     """
 
     measurement_noise_m: float = 0.003
-    acceleration_noise_m_s2: float = 8.0
+    acceleration_noise_m_s2: float = 2.0
 
 
 @dataclass(frozen=True, slots=True)

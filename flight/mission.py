@@ -13,13 +13,19 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
       kind: pd                    # the seed's PD law, eqs. (2), (3), (7)
       gains: seed_hardware        # seed_hardware | seed_simulation | {kp: [..], kd: [..]}
     route:
-      waypoints: [[x, y, z], ...] # ENU, m, at least two; or world + start + goal
+      waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
+      # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
+      #     planner: astar | dijkstra, resolution_m: 0.1, margin_m: 0.2
     filter:
-      method: seed                # seed (Section III) | none
-      epsilon: 0.01
+      method: chord               # chord (keeps curves, drops straight runs) | seed (Section III)
+                                  # | line_of_sight (planned routes) | none
+      tolerance_m: 0.02           # chord: largest deviation of a dropped point from the chord
+      epsilon: 0.01               # seed: second-difference threshold
     trajectory:
       kind: quintic               # quintic | cubic | minsnap
-      speed_m_s: 0.5              # average speed; or segment_time_s, or segment_times_s
+      speed_m_s: 0.5              # average speed; or segment_time_s, or segment_times_s,
+      allocation: speed           #   or allocation: limits (trapezoid from the vehicle's limits)
+      time_scaling: off           # off: refuse an infeasible trajectory; auto: stretch time
       yaw_rad: 0.0
     takeoff_speed_m_s: 0.5
     hold_s: 2.0                   # hold the last waypoint before landing
@@ -64,7 +70,9 @@ __all__ = [
 ]
 
 TRAJECTORY_KINDS = ("quintic", "cubic", "minsnap")
-FILTER_METHODS = ("seed", "none")
+FILTER_METHODS = ("chord", "seed", "line_of_sight", "none")
+ALLOCATIONS = ("speed", "limits")
+TIME_SCALINGS = ("off", "auto")
 PLANNERS = ("astar", "dijkstra")
 
 
@@ -91,10 +99,12 @@ class RouteSpec:
 
 @dataclass(frozen=True, slots=True)
 class FilterSpec:
-    """Waypoint filter: the seed's second-difference rule with ``epsilon`` (m), or none."""
+    """Waypoint filter: chord tolerance ``tolerance_m`` (m), the seed's rule with ``epsilon`` (m),
+    line of sight on the grid (planned routes), or none."""
 
-    method: str = "seed"
+    method: str = "chord"
     epsilon: float = 0.01
+    tolerance_m: float = 0.02
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +116,8 @@ class TrajectorySpec:
     segment_times_s: tuple[float, ...] | None = None
     segment_time_s: float | None = None
     yaw_rad: float = 0.0
+    allocation: str = "speed"
+    time_scaling: str = "off"
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,15 +257,20 @@ _TOP = {"name", "description", "vehicle", "controller", "route", "filter", "traj
         "hold_s", "land_speed_m_s", "pose_timeout_s", "emulator"}
 
 
-def mission_from_mapping(data: Mapping[str, Any], path: Path) -> Mission:
-    """Validate an already-parsed mission; ``path`` names it in errors and anchors relative paths."""
+def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: VehicleProfile | None = None) -> Mission:
+    """Validate an already-parsed mission; ``path`` names it in errors and anchors relative paths.
+
+    ``vehicle`` replaces the profile the mission names (``flight plan --world``
+    plans on a map's own bounds).
+    """
     src = str(path)
     top = _Reader(src, data, "", _TOP)
     vehicle_ref = top.text("vehicle", "nano")
-    try:
-        vehicle = load_vehicle(vehicle_ref, relative_to=path.parent)
-    except ConfigError as exc:
-        raise ConfigError(src, "vehicle", exc.problem + f" ({exc.source})", exc.fix) from exc
+    if vehicle is None:
+        try:
+            vehicle = load_vehicle(vehicle_ref, relative_to=path.parent)
+        except ConfigError as exc:
+            raise ConfigError(src, "vehicle", exc.problem + f" ({exc.source})", exc.fix) from exc
     controller = _controller(src, top.mapping("controller"))
     route = _route(src, top.mapping("route"), path.parent)
     filt = _filter(src, top.mapping("filter"))
@@ -327,27 +344,33 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
 
 def _route(src: str, data: Mapping[str, Any], base: Path) -> RouteSpec:
     r = _Reader(src, data, "route.", {"waypoints", "world", "start", "goal", "planner", "resolution_m", "margin_m"})
+    world: Path | None = None
+    if r.has("world"):
+        world = Path(r.text("world", ""))
+        if not world.is_absolute():
+            world = base / world
+        if not world.is_file():
+            raise ConfigError(src, "route.world", f"no world file at {world}", "check the path (relative paths start at the mission's folder)")
     if r.has("waypoints"):
-        if r.has("world") or r.has("start") or r.has("goal"):
-            raise ConfigError(src, "route", "give either waypoints or world + start + goal, not both", "remove one of them")
+        if r.has("start") or r.has("goal"):
+            raise ConfigError(src, "route", "give either waypoints or start + goal, not both", "remove one of them")
         raw = data["waypoints"]
         if not isinstance(raw, (list, tuple)):
             raise ConfigError(src, "route.waypoints", f"expected a list of [x, y, z], got {raw!r}", "write - [x, y, z] lines")
         points = tuple(_point(src, f"route.waypoints[{i}]", p) for i, p in enumerate(raw))
         if len(points) < 2:
             raise ConfigError(src, "route.waypoints", f"needs at least two waypoints, got {len(points)}", "add the point to fly to")
-        return RouteSpec(waypoints_m=points)
-    if not r.has("world"):
+        return RouteSpec(
+            waypoints_m=points,
+            world=world,
+            resolution_m=r.number("resolution_m", 0.1),
+            margin_m=r.number("margin_m", 0.2, strict=False),
+        )
+    if world is None:
         raise ConfigError(src, "route", "has neither waypoints nor a world", "give route.waypoints, or route.world with route.start and route.goal")
     for key in ("start", "goal"):
         if not r.has(key):
             raise ConfigError(src, f"route.{key}", "missing", f"give the {key} point [x, y, z] in metres")
-    world_text = r.text("world", "")
-    world = Path(world_text)
-    if not world.is_absolute():
-        world = base / world
-    if not world.is_file():
-        raise ConfigError(src, "route.world", f"no world file at {world}", "check the path (relative paths start at the mission's folder)")
     return RouteSpec(
         waypoints_m=None,
         world=world,
@@ -360,13 +383,21 @@ def _route(src: str, data: Mapping[str, Any], base: Path) -> RouteSpec:
 
 
 def _filter(src: str, data: Mapping[str, Any]) -> FilterSpec:
-    r = _Reader(src, data, "filter.", {"method", "epsilon"})
-    return FilterSpec(method=r.text("method", "seed", FILTER_METHODS), epsilon=r.number("epsilon", 0.01, strict=False))
+    r = _Reader(src, data, "filter.", {"method", "epsilon", "tolerance_m"})
+    return FilterSpec(
+        method=r.text("method", "chord", FILTER_METHODS),
+        epsilon=r.number("epsilon", 0.01, strict=False),
+        tolerance_m=r.number("tolerance_m", 0.02),
+    )
 
 
 def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> TrajectorySpec:
-    r = _Reader(src, data, "trajectory.", {"kind", "speed_m_s", "segment_time_s", "segment_times_s", "yaw_rad"})
+    r = _Reader(src, data, "trajectory.", {"kind", "speed_m_s", "segment_time_s", "segment_times_s", "yaw_rad",
+                                           "allocation", "time_scaling"})
+    allocation = r.text("allocation", "speed", ALLOCATIONS)
     timing = [k for k in ("speed_m_s", "segment_time_s", "segment_times_s") if r.has(k)]
+    if allocation == "limits" and timing:
+        raise ConfigError(src, f"trajectory.{timing[0]}", "conflicts with allocation: limits", "remove one of them")
     if len(timing) > 1:
         raise ConfigError(src, f"trajectory.{timing[1]}", f"conflicts with trajectory.{timing[0]}", "give only one of speed_m_s, segment_time_s, segment_times_s")
     times: tuple[float, ...] | None = None
@@ -384,10 +415,12 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
     yaw = r.number("yaw_rad", 0.0, minimum=-math.inf)
     return TrajectorySpec(
         kind=r.text("kind", "quintic", TRAJECTORY_KINDS),
-        speed_m_s=r.number("speed_m_s", 0.5) if not timing or timing[0] == "speed_m_s" else None,
+        speed_m_s=r.number("speed_m_s", 0.5) if allocation == "speed" and (not timing or timing[0] == "speed_m_s") else None,
         segment_times_s=times,
         segment_time_s=r.number("segment_time_s", None) if r.has("segment_time_s") else None,
         yaw_rad=yaw,
+        allocation=allocation,
+        time_scaling=r.text("time_scaling", "off", TIME_SCALINGS),
     )
 
 

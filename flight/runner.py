@@ -34,11 +34,11 @@ from flight.link import MavlinkLink, TlogWriter
 from flight.metrics import tracking_errors
 from flight.mission import Mission
 from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase
-from flight.trajectory import Trajectory, build, segment_times_from_speed
+from flight.flightplan import FlightPlan, make_flight_plan
+from flight.trajectory import Trajectory
 from flight.transport import UdpTransport, open_transport
-from flight.waypoints import remove_duplicates, seed_filter_indices
 
-__all__ = ["EmulatorProcess", "RunOptions", "build_trajectory", "fly", "mission_waypoints", "new_run_dir"]
+__all__ = ["EmulatorProcess", "RunOptions", "build_trajectory", "fly", "new_run_dir"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,50 +77,9 @@ def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
     return candidate
 
 
-def mission_waypoints(mission: Mission) -> tuple[np.ndarray, np.ndarray | None]:
-    """The mission's route after its waypoint filter, with per-segment times if it fixes them.
-
-    Returns
-    -------
-    (waypoints, times):
-        ``(M, 3)`` ENU waypoints, and ``(M - 1,)`` segment times (s) or ``None``
-        when the times follow from the average speed.
-    """
-    if mission.route.waypoints_m is None:
-        raise ConfigError(str(mission.source), "route", "planning from a world is not wired into this command yet", "give route.waypoints")
-    raw = np.asarray(mission.route.waypoints_m, dtype=float)
-    spec = mission.trajectory
-    times_raw: np.ndarray | None = None
-    if spec.segment_times_s is not None:
-        times_raw = np.asarray(spec.segment_times_s, dtype=float)
-    elif spec.segment_time_s is not None:
-        times_raw = np.full(len(raw) - 1, spec.segment_time_s)
-    keep = np.arange(len(raw))
-    if mission.filter.method == "seed":
-        keep = seed_filter_indices(raw, mission.filter.epsilon)
-    if times_raw is not None:
-        cumulative = np.concatenate([[0.0], np.cumsum(times_raw)])
-        times = np.diff(cumulative[keep])
-        points = raw[keep]
-        nonzero = np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9
-        # A hover "segment" between equal points keeps its time: it is a wait.
-        return points, np.where(nonzero | (times > 0), times, 0.0)
-    points = remove_duplicates(raw[keep])
-    return points, None
-
-
 def build_trajectory(mission: Mission) -> Trajectory:
-    """The mission trajectory: filtered waypoints, segment times, then the kind's generator."""
-    points, times = mission_waypoints(mission)
-    if len(points) < 2:
-        raise ConfigError(str(mission.source), "route.waypoints", "all waypoints coincide after filtering", "give at least two distinct waypoints")
-    if times is None:
-        assert mission.trajectory.speed_m_s is not None
-        times = segment_times_from_speed(points, mission.trajectory.speed_m_s)
-    try:
-        return build(mission.trajectory.kind, points, times, mission.trajectory.yaw_rad)
-    except ValueError as exc:
-        raise ConfigError(str(mission.source), "trajectory", str(exc), "check the waypoints and times") from exc
+    """The mission's trajectory (see :func:`flight.flightplan.make_flight_plan`)."""
+    return make_flight_plan(mission).trajectory
 
 
 class EmulatorProcess:
@@ -133,7 +92,7 @@ class EmulatorProcess:
         self.banner = ""
 
     @classmethod
-    def for_mission(cls, mission: Mission, *, lockstep: bool, speed: float | None) -> EmulatorProcess:
+    def for_mission(cls, mission: Mission, plan: FlightPlan, *, lockstep: bool, speed: float | None) -> EmulatorProcess:
         """Emulator options from the mission's ``emulator`` section and vehicle."""
         em = mission.emulator
         vehicle_arg = mission.vehicle_ref
@@ -142,7 +101,7 @@ class EmulatorProcess:
             vehicle_arg = str(candidate.resolve())
         start = em.start_m
         if start is None:
-            first = build_trajectory(mission).waypoints_m[0] if mission.route.waypoints_m is not None else (0.0, 0.0, 0.0)
+            first = plan.waypoints_m[0]
             start = (float(first[0]), float(first[1]), 0.0)
         args = [
             "--listen", "127.0.0.1:0",
@@ -155,7 +114,7 @@ class EmulatorProcess:
             "--dropout-probability", repr(em.mocap.dropout_probability),
             "--dropout-mean", repr(em.mocap.dropout_mean_s),
             "--seed", str(em.seed),
-            "--start", ",".join(repr(float(v)) for v in start),
+            "--start=" + ",".join(repr(float(v)) for v in start),  # '=' keeps a leading minus a value
             "--setpoint-timeout", repr(em.setpoint_timeout_s),
         ]
         if mission.vehicle.name != "" and em.true_mass_kg is not None:
@@ -218,6 +177,7 @@ def fly(
     *,
     on_tick: Callable[[Phase, float, float, float], None] | None = None,
     on_flight: Callable[[OffboardFlight], None] | None = None,
+    plan: FlightPlan | None = None,
 ) -> dict[str, Any]:
     """Fly ``mission`` and write its run directory; returns the summary (also in summary.json).
 
@@ -226,17 +186,18 @@ def fly(
 
     Raises
     ------
-    ConfigError
-        The mission cannot be flown as written.
+    ConfigError, PlanningError, InfeasibleTrajectory
+        The mission cannot be flown as written (raised before anything starts).
     LinkTimeout
         Nothing answered at the address.
     """
-    trajectory = build_trajectory(mission)
+    plan = plan or make_flight_plan(mission)
+    trajectory = plan.trajectory
     run_dir = options.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
     emulator: EmulatorProcess | None = None
     if options.connect is None:
-        emulator = EmulatorProcess.for_mission(mission, lockstep=options.lockstep, speed=options.speed)
+        emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed)
     _write_mission(run_dir, mission, emulator)
     wall_origin_us = int(time.time() * 1e6)
     with open(run_dir / "traffic.tlog", "wb") as tlog_file:

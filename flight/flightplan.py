@@ -1,0 +1,207 @@
+"""From a mission to a flyable trajectory: route, waypoints, timing, limits, clearance.
+
+:func:`make_flight_plan` is the whole pipeline of the design sketch::
+
+    world + start + goal --A*/Dijkstra--> path --line of sight--> waypoints
+    explicit waypoints  --filter (chord | seed | none)----------> waypoints
+    waypoints --timing (speed | fixed | vehicle limits)--> generator (quintic | cubic | minsnap)
+      --feasibility (thrust, tilt, speed; stretch or refuse)--> sampled against the grid
+      --corner cut into an obstacle? insert the path's points there, rebuild; else refuse
+
+It is pure (files are read by the caller's loaders), so ``flight plan`` and
+``flight fly`` build exactly the same plan.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from flight.errors import ConfigError, InfeasibleTrajectory, PlanningError
+from flight.mission import Mission
+from flight.occupancy import OccupancyGrid
+from flight.planning import RouteResult, check_waypoints_free, plan_route
+from flight.simplify import first_collision
+from flight.timing import check_feasibility, fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
+from flight.trajectory import Trajectory, segment_times_from_speed
+from flight.waypoints import chord_filter_indices, remove_duplicates, seed_filter_indices
+from flight.world import World, load_world
+
+__all__ = ["FlightPlan", "make_flight_plan"]
+
+_REPAIR_ROUNDS = 12
+_CHECK_STEP_S = 0.005
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FlightPlan:
+    """Everything decided before the vehicle arms.
+
+    Attributes
+    ----------
+    trajectory:
+        The trajectory to fly (ENU), feasible for the vehicle and clear of the world.
+    waypoints_m:
+        ``(W, 3)`` waypoints the trajectory passes through, m.
+    world:
+        The map, when the mission names one.
+    route:
+        The planner's result, when the mission planned from start to goal.
+    grid:
+        The inflated occupancy grid the trajectory was checked against.
+    repairs:
+        Waypoints inserted to keep a smooth curve off an obstacle.
+    build_time_s:
+        Wall time of the whole pipeline, s.
+    """
+
+    trajectory: Trajectory
+    waypoints_m: NDArray[np.float64]
+    world: World | None
+    route: RouteResult | None
+    grid: OccupancyGrid | None
+    repairs: int
+    build_time_s: float
+
+    def to_json(self, mission: Mission, samples: int | None = None) -> dict[str, Any]:
+        """The ``flight plan --json`` document."""
+        doc: dict[str, Any] = {"mission": mission.name}
+        if self.route is not None:
+            doc.update(self.route.to_json())
+        else:
+            doc.update({"cost_m": float(np.sum(np.linalg.norm(np.diff(self.waypoints_m, axis=0), axis=1))),
+                        "path": self.waypoints_m.tolist(), "nodes_expanded": 0, "planning_time_s": 0.0})
+        doc["waypoints"] = self.waypoints_m.tolist()
+        doc["trajectory_kind"] = self.trajectory.kind
+        doc["repairs"] = self.repairs
+        doc.update(trajectory_summary(self.trajectory, mission.vehicle, samples))
+        return doc
+
+
+def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightPlan:
+    """Build the mission's trajectory (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        The mission's route or timing is unusable as written.
+    PlanningError
+        No collision-free path, or a waypoint inside an obstacle, or a curve that
+        cannot be kept off an obstacle.
+    InfeasibleTrajectory
+        Beyond the vehicle's thrust, tilt or speed limits (and ``time_scaling: off``).
+    """
+    started = time.perf_counter()
+    src = str(mission.source)
+    route_spec = mission.route
+    world = load_world(route_spec.world) if route_spec.world is not None else None
+    route: RouteResult | None = None
+    grid: OccupancyGrid | None = None
+    times: NDArray[np.float64] | None = None
+    if route_spec.waypoints_m is None:
+        assert world is not None and route_spec.start_m is not None and route_spec.goal_m is not None
+        route = plan_route(world, route_spec.start_m, route_spec.goal_m, planner=planner or route_spec.planner,
+                           resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m)
+        grid = route.grid
+        path = route.plan.path_m
+        waypoints = route.waypoints_m if mission.filter.method in ("line_of_sight", "chord") else _filter(mission, path)
+    else:
+        raw = np.asarray(route_spec.waypoints_m, dtype=float)
+        path = raw
+        if world is not None:
+            check_waypoints_free(world, raw, route_spec.margin_m)
+            grid = OccupancyGrid.from_world(world, route_spec.resolution_m, route_spec.margin_m)
+        waypoints, times = _filtered_with_times(mission, raw)
+    if len(waypoints) < 2 or np.allclose(waypoints[0], waypoints[-1]) and len(waypoints) == 2 and times is None:
+        raise ConfigError(src, "route", "the route has no length after filtering", "give at least two distinct waypoints, or fixed segment times for a hover")
+    trajectory, waypoints, repairs = _fit(mission, waypoints, times, grid, path)
+    return FlightPlan(trajectory, waypoints, world, route, grid, repairs, time.perf_counter() - started)
+
+
+def _filter(mission: Mission, points: NDArray[np.float64]) -> NDArray[np.float64]:
+    return _filtered_with_times(mission, points)[0]
+
+
+def _filtered_with_times(mission: Mission, raw: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    spec = mission.trajectory
+    times_raw: NDArray[np.float64] | None = None
+    if spec.segment_times_s is not None:
+        times_raw = np.asarray(spec.segment_times_s, dtype=float)
+    elif spec.segment_time_s is not None:
+        times_raw = np.full(len(raw) - 1, spec.segment_time_s)
+    method = mission.filter.method
+    if method == "seed":
+        keep = seed_filter_indices(raw, mission.filter.epsilon)
+    elif method == "chord":
+        keep = chord_filter_indices(raw, mission.filter.tolerance_m)
+    else:
+        keep = np.arange(len(raw))
+    points = raw[keep]
+    if times_raw is not None:
+        # Times belong to the written segments: merged segments add up theirs.
+        cumulative = np.concatenate([[0.0], np.cumsum(times_raw)])
+        return points, np.diff(cumulative[keep])
+    return remove_duplicates(points), None
+
+
+def _times(mission: Mission, waypoints: NDArray[np.float64], fixed: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    if fixed is not None:
+        return fixed
+    spec = mission.trajectory
+    if spec.allocation == "limits":
+        return segment_times_for_vehicle(waypoints, mission.vehicle)
+    assert spec.speed_m_s is not None
+    # A short floor: a densely sampled curve has many short segments (the seed's helix).
+    return segment_times_from_speed(waypoints, spec.speed_m_s, min_segment_s=0.1)
+
+
+def _fit(mission: Mission, waypoints: NDArray[np.float64], fixed: NDArray[np.float64] | None,
+         grid: OccupancyGrid | None, path: NDArray[np.float64]) -> tuple[Trajectory, NDArray[np.float64], int]:
+    spec = mission.trajectory
+    src = str(mission.source)
+    repairs = 0
+    for _ in range(_REPAIR_ROUNDS + 1):
+        times = _times(mission, waypoints, fixed if repairs == 0 else None)
+        try:
+            trajectory = fit_to_vehicle(spec.kind, waypoints, times, mission.vehicle, spec.time_scaling, spec.yaw_rad)
+        except InfeasibleTrajectory as exc:
+            raise InfeasibleTrajectory(f"{src}: trajectory: {exc}") from exc
+        except ValueError as exc:
+            raise ConfigError(src, "trajectory", str(exc), "check the waypoints and times") from exc
+        if grid is None:
+            return trajectory, waypoints, repairs
+        t = np.arange(0.0, trajectory.duration_s + _CHECK_STEP_S, _CHECK_STEP_S)
+        hit = first_collision(grid, t, trajectory.evaluate(t, 0))
+        if hit is None:
+            return trajectory, waypoints, repairs
+        segment = int(np.searchsorted(trajectory.knots_s, hit.time_s, side="right") - 1)
+        segment = min(max(segment, 0), len(waypoints) - 2)
+        inserted = _path_point_between(path, waypoints[segment], waypoints[segment + 1])
+        if inserted is None:
+            raise PlanningError(f"{src}: the {spec.kind} trajectory cuts into an obstacle and cannot be repaired: "
+                                f"{hit.describe(grid.margin_m)}; try kind quintic or more waypoints")
+        waypoints = np.insert(waypoints, segment + 1, inserted, axis=0)
+        repairs += 1
+    raise PlanningError(f"{src}: the {spec.kind} trajectory still cuts into an obstacle after {repairs} repairs")
+
+
+def _path_point_between(path: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """The path point halfway (by arc length) between the path points nearest to ``a`` and ``b``.
+
+    For an explicit route (``path`` = the waypoints themselves), the chord midpoint,
+    which pulls a cubic or min-snap curve back towards the straight segment.
+    """
+    ia = int(np.argmin(np.linalg.norm(path - a, axis=1)))
+    ib = int(np.argmin(np.linalg.norm(path - b, axis=1)))
+    if ib - ia >= 2:
+        seg = np.linalg.norm(np.diff(path[ia : ib + 1], axis=0), axis=1)
+        arc = np.concatenate([[0.0], np.cumsum(seg)])
+        return path[ia + int(np.searchsorted(arc, arc[-1] / 2.0))]
+    if math.dist(a, b) < 1e-6:
+        return None
+    return (a + b) / 2.0

@@ -1,0 +1,18 @@
+# Planned mission: A* on the maze world from a start to a goal (no waypoint list), the path
+# simplified by line of sight, then a min-snap trajectory checked against the inflated map.
+name: maze_astar
+description: Three full-height walls force an S-shaped route through the lab.
+vehicle: nano
+controller: {kind: pd, gains: seed_hardware}
+route:
+  world: worlds/maze.yaml
+  start: [-2.4, -2.4, 1.0]
+  goal: [2.4, -2.4, 1.0]
+  planner: astar
+  resolution_m: 0.1
+  margin_m: 0.2
+filter: {method: line_of_sight}
+trajectory:
+  kind: minsnap
+  speed_m_s: 0.6
+hold_s: 1.0
