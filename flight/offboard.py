@@ -31,7 +31,7 @@ import enum
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +49,7 @@ from flight.link import (
     MocapPose,
     TickRequest,
 )
+from flight.sinks import FlightSink
 from flight.trajectory import Setpoint, Trajectory, quintic
 from flight.vehicle import VehicleProfile
 
@@ -178,6 +179,8 @@ class OffboardFlight:
     on_tick:
         Called after every control tick with the phase, flight time and the
         current position error norm (the CLI's status line); must be cheap.
+    sinks:
+        Live consumers of every samples row and event (see :mod:`flight.sinks`).
     """
 
     def __init__(
@@ -191,6 +194,7 @@ class OffboardFlight:
         lockstep: bool,
         clock: Callable[[], float] = time.monotonic,
         on_tick: Callable[[Phase, float, float, float], None] | None = None,
+        sinks: Sequence[FlightSink] = (),
     ) -> None:
         self._link = link
         self._trajectory = trajectory
@@ -200,6 +204,7 @@ class OffboardFlight:
         self._lockstep = lockstep
         self._clock = clock
         self._on_tick = on_tick
+        self._sinks = tuple(sinks)
         self._estimator = PoseEstimator()
         self.phase = Phase.CONNECT
         self._phase_start = 0.0
@@ -225,8 +230,11 @@ class OffboardFlight:
 
     # ---------------------------------------------------------------- helpers
     def _event(self, text: str) -> None:
-        self._result.events.append((round(self._now, 6), text))
+        t = round(self._now, 6)
+        self._result.events.append((t, text))
         log.info("t=%.3f %s", self._now, text)
+        for sink in self._sinks:
+            sink.event(t, text)
 
     def _enter(self, phase: Phase) -> None:
         self.phase = phase
@@ -547,7 +555,7 @@ class OffboardFlight:
         mission_t = now - self._t0 if self._t0 is not None else -1.0
         p, v = state.position_m, state.velocity_m_s
         pd, vd, ad = ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2
-        self._rows.append((
+        row = (
             now, float(self.phase), mission_t,
             pd[0], pd[1], pd[2], p[0], p[1], p[2],
             vd[0], vd[1], vd[2], v[0], v[1], v[2],
@@ -555,7 +563,10 @@ class OffboardFlight:
             ref.yaw_rad, state.yaw_rad,
             cmd.thrust_n, thrust, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad,
             state.age_s, float(flags),
-        ))
+        )
+        self._rows.append(row)
+        for sink in self._sinks:
+            sink.sample(row)
         if self._on_tick is not None:
             self._on_tick(self.phase, now, mission_t, math.dist(p, pd))
 

@@ -20,7 +20,7 @@ import select
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from flight.metrics import tracking_errors
 from flight.mission import Mission
 from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase
 from flight.flightplan import FlightPlan, make_flight_plan
+from flight.sinks import FlightSink
 from flight.trajectory import Trajectory
 from flight.transport import UdpTransport, open_transport
 
@@ -178,11 +179,13 @@ def fly(
     on_tick: Callable[[Phase, float, float, float], None] | None = None,
     on_flight: Callable[[OffboardFlight], None] | None = None,
     plan: FlightPlan | None = None,
+    sinks: Sequence[FlightSink] = (),
 ) -> dict[str, Any]:
     """Fly ``mission`` and write its run directory; returns the summary (also in summary.json).
 
     ``on_flight`` receives the flight object before it starts (the CLI uses
-    it to route Ctrl-C to :attr:`OffboardFlight.interrupt_requested`).
+    it to route Ctrl-C to :attr:`OffboardFlight.interrupt_requested`);
+    ``sinks`` receive the flight live (:mod:`flight.sinks`).
 
     Raises
     ------
@@ -199,17 +202,22 @@ def fly(
     if options.connect is None:
         emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed)
     _write_mission(run_dir, mission, emulator)
+    for sink in sinks:
+        sink.start(mission, plan)
     wall_origin_us = int(time.time() * 1e6)
     with open(run_dir / "traffic.tlog", "wb") as tlog_file:
         if emulator is not None:
             with emulator:
                 transport = UdpTransport.connect(*_host_port(emulator.address))
-                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight)
+                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks)
         else:
             assert options.connect is not None
             transport = open_transport(options.connect)
-            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight)
-    return _write_results(run_dir, mission, trajectory, result)
+            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks)
+    summary = _write_results(run_dir, mission, trajectory, result)
+    for sink in sinks:
+        sink.finish(result)
+    return summary
 
 
 def _host_port(address: str) -> tuple[str, int]:
@@ -220,7 +228,7 @@ def _host_port(address: str) -> tuple[str, int]:
 def _fly_over(
     mission: Mission, trajectory: Trajectory, transport: UdpTransport, options: RunOptions, tlog_file: Any,
     wall_origin_us: int, on_tick: Callable[[Phase, float, float, float], None] | None,
-    on_flight: Callable[[OffboardFlight], None] | None,
+    on_flight: Callable[[OffboardFlight], None] | None, sinks: Sequence[FlightSink],
 ) -> FlightResult:
     speed = options.speed or 1.0
     wall_start = time.monotonic()
@@ -245,7 +253,7 @@ def _fly_over(
         connect_timeout_s=options.connect_timeout_s,
     )
     flight = OffboardFlight(link, trajectory, _controller(mission), mission.vehicle, config,
-                            lockstep=options.lockstep, clock=clock, on_tick=on_tick)
+                            lockstep=options.lockstep, clock=clock, on_tick=on_tick, sinks=sinks)
     if on_flight is not None:
         on_flight(flight)
     try:
