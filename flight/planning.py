@@ -10,7 +10,7 @@ with Euclidean edge costs (1, sqrt 2, sqrt 3 voxels), plus the two end legs:
 the real start point joins the voxel that contains it and the voxel that
 contains the goal joins the real goal point, each by a straight segment.  A
 path is therefore ``[start, voxel centres..., goal]`` and its cost includes
-both end legs.
+both end legs (when both points lie in one voxel, it is just ``[start, goal]``).
 
 A*'s heuristic is the exact obstacle-free distance on the lattice: the 3-D
 octile distance ``a + (sqrt2 - 1) b + (sqrt3 - sqrt2) c`` for sorted offsets
@@ -26,7 +26,7 @@ Dijkstra is the same search with ``h = 0``; both return the same optimal cost.
 The search runs in a numba kernel (``@njit(cache=True)``) over flat C-order
 voxel indices with an indexed binary heap (decrease-key, so the heap never holds
 stale entries), float64 g-costs, an int32 heap position per voxel and a uint8
-parent direction: 14 bytes per voxel plus the open set.  Pure Python cannot
+parent direction: 13 bytes per voxel (14 with the grid) plus the open set.  Pure Python cannot
 meet the issue's targets; the first call in a process compiles or loads the
 cached kernel, see :func:`compile_kernels`.
 """
@@ -399,6 +399,12 @@ def plan(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *,
     compile_kernels()
     res = grid.resolution_m
     t0 = time.perf_counter()
+    if np.array_equal(s_idx, g_idx):
+        # One free voxel holds both: the straight segment is shortest, and as safe as any move
+        # (both ends keep the margin and it is shorter than the voxel's diagonal).
+        path = np.vstack([start, goal])[: 1 if np.array_equal(start, goal) else 2]
+        return PlanResult(path, float(np.linalg.norm(goal - start)), s_idx[None].astype(np.int64), 0.0, 0,
+                          time.perf_counter() - t0, planner, connectivity)
     start_leg = float(np.linalg.norm(grid.center_of(s_idx) - start)) / res
     voxels, cost_voxels, expanded = search_voxels(
         grid.occupied, s_idx, g_idx, planner=planner, connectivity=connectivity, start_cost_voxels=start_leg

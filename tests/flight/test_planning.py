@@ -152,6 +152,22 @@ def test_that_the_path_runs_from_the_exact_start_to_the_exact_goal_and_costs_its
     assert result.planning_time_s > 0 and result.nodes_expanded > 0
 
 
+@pytest.mark.parametrize("planner", ["astar", "dijkstra"])
+def test_that_a_start_and_goal_in_one_voxel_are_joined_directly(planner: str) -> None:
+    # Fixture
+    grid = OccupancyGrid.from_world(World.empty((0.0, 2.0, 0.0, 2.0, 0.0, 1.0)), 0.1, 0.2)
+    start, goal = np.array([1.01, 1.02, 0.51]), np.array([1.08, 1.07, 0.58])
+
+    # Test
+    result = plan(grid, start, goal, planner=planner)
+    same = plan(grid, start, start, planner=planner)
+
+    # Assert
+    assert result.path_m.tolist() == [start.tolist(), goal.tolist()]
+    assert result.cost_m == pytest.approx(float(np.linalg.norm(goal - start)))
+    assert same.path_m.tolist() == [start.tolist()] and same.cost_m == 0.0
+
+
 def min_distance_to_boxes(path: np.ndarray, boxes: np.ndarray, step_m: float = 0.001) -> float:
     """Smallest distance from a polyline to any box, sampled every ``step_m`` (no shared code)."""
     best = math.inf
