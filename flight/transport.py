@@ -47,7 +47,7 @@ class UdpTransport:
         self._sock = sock
         self._peer = peer
         self._fixed_peer = fixed_peer
-        self._timeout: float | None = -1.0
+        self._timeout: float | None = None  # no timeout applied yet (any float differs)
         self._keep_first_peer = False
         self.dropped_foreign = 0
 
