@@ -99,7 +99,7 @@ class UdpTransport:
         while True:
             try:
                 data, address = self._sock.recvfrom(_MAX_DATAGRAM)
-            except (socket.timeout, BlockingIOError):  # timeout <= 0 makes the socket non-blocking
+            except (TimeoutError, BlockingIOError):  # timeout <= 0 makes the socket non-blocking
                 raise LinkTimeout(f"no datagram within {timeout_s:.3f} s") from None
             except ConnectionRefusedError:
                 continue  # ICMP from an earlier send to a closed port; keep waiting
