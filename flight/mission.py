@@ -420,7 +420,8 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
         segment_time_s=r.number("segment_time_s", None) if r.has("segment_time_s") else None,
         yaw_rad=yaw,
         allocation=allocation,
-        time_scaling=r.text("time_scaling", "off", TIME_SCALINGS),
+        # YAML 1.1 reads a bare ``off`` as False: accept it as the word it was meant to be.
+        time_scaling="off" if data.get("time_scaling") is False else r.text("time_scaling", "off", TIME_SCALINGS),
     )
 
 
