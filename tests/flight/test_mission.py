@@ -1,0 +1,481 @@
+"""Mission files: every bundled one loads; every bad one names its file and field."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from flight.control import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains
+from flight.errors import ConfigError
+from flight.mission import load_mission
+
+MISSIONS = sorted((Path(__file__).resolve().parents[2] / "missions").glob("*.yaml"))
+
+MINIMAL: dict[str, Any] = {"route": {"waypoints": [[0.0, 0.0, 1.0], [1.0, 0.5, 1.5]]}}
+
+
+def write(tmp_path: Path, data: dict[str, Any] | str, name: str = "mission.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data), encoding="utf-8")
+    return path
+
+
+def merged(**sections: Any) -> dict[str, Any]:
+    """MINIMAL with top-level keys replaced or added."""
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in MINIMAL.items()}
+    data.update(sections)
+    return data
+
+
+def expect_error(path: Path, field: str, match: str = "") -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    err = info.value
+    assert err.source == str(path)
+    assert err.field == field
+    assert str(path) in str(err) and (field in str(err))
+    if match:
+        assert match in str(err), str(err)
+    return err
+
+
+# --- good files -------------------------------------------------------------------------
+
+
+def test_that_there_are_bundled_missions() -> None:
+    # Fixture / Test / Assert: the glob below must not silently test nothing
+    assert any(p.name == "hover.yaml" for p in MISSIONS)
+
+
+@pytest.mark.parametrize("path", MISSIONS, ids=lambda p: p.name)
+def test_that_every_bundled_mission_loads(path: Path) -> None:
+    # Fixture: a file in missions/
+
+    # Test
+    mission = load_mission(path)
+
+    # Assert: it validated, kept its source, and flies a bundled vehicle inside its volume
+    assert mission.source == path
+    assert mission.name
+    route = mission.route
+    points = list(route.waypoints_m or ()) + [p for p in (route.start_m, route.goal_m) if p is not None]
+    assert len(points) >= 2
+    assert all(mission.vehicle.contains(p) for p in points)
+
+
+def test_that_the_hover_mission_reads_as_written() -> None:
+    # Fixture
+    path = next(p for p in MISSIONS if p.name == "hover.yaml")
+
+    # Test
+    mission = load_mission(path)
+
+    # Assert: values of missions/hover.yaml
+    assert mission.name == "hover"
+    assert mission.vehicle.name == "nano"
+    assert mission.controller.gains == SEED_HARDWARE_GAINS
+    assert mission.route.waypoints_m == ((0.0, 0.0, 0.0), (0.0, 0.0, 1.9))
+    assert mission.trajectory.kind == "quintic"
+    assert mission.trajectory.segment_time_s == 5.0
+    assert mission.trajectory.speed_m_s is None
+    assert mission.hold_s == 30.0
+
+
+def test_that_a_minimal_mission_gets_the_documented_defaults(tmp_path: Path) -> None:
+    # Fixture
+    path = write(tmp_path, MINIMAL, "short_hop.yaml")
+
+    # Test
+    m = load_mission(path)
+
+    # Assert: the defaults of the module docstring
+    assert m.name == "short_hop"
+    assert m.vehicle_ref == "nano"
+    assert m.controller.kind == "pd" and m.controller.gains == SEED_HARDWARE_GAINS
+    assert (m.filter.method, m.filter.tolerance_m, m.filter.epsilon) == ("chord", 0.02, 0.01)
+    assert (m.trajectory.kind, m.trajectory.speed_m_s, m.trajectory.yaw_rad) == ("quintic", 0.5, 0.0)
+    assert (m.trajectory.allocation, m.trajectory.time_scaling) == ("speed", "off")
+    assert m.route.world is None
+    assert (m.takeoff_speed_m_s, m.hold_s, m.land_speed_m_s, m.pose_timeout_s) == (0.5, 2.0, 0.3, 0.5)
+    assert m.emulator.seed == 0 and m.emulator.mocap.rate_hz == 100.0
+
+
+def test_that_explicit_gains_and_the_simulation_preset_are_read(tmp_path: Path) -> None:
+    # Fixture
+    custom = write(tmp_path, merged(controller={"gains": {"kp": [1, 2, 3], "kd": [0.5, 0.5, 1]}}), "a.yaml")
+    preset = write(tmp_path, merged(controller={"kind": "pd", "gains": "seed_simulation"}), "b.yaml")
+
+    # Test
+    a, b = load_mission(custom), load_mission(preset)
+
+    # Assert
+    assert a.controller.gains == Gains(kp=(1.0, 2.0, 3.0), kd=(0.5, 0.5, 1.0))
+    assert b.controller.gains == SEED_SIMULATION_GAINS
+
+
+def test_that_a_vehicle_file_is_found_next_to_the_mission(tmp_path: Path) -> None:
+    # Fixture: a heavier copy of the nano profile beside the mission
+    profile = yaml.safe_load((Path(__file__).resolve().parents[2] / "flight" / "vehicles" / "nano.yaml").read_text())
+    profile.update(name="heavy_nano", mass_kg=0.3)
+    write(tmp_path, profile, "heavy_nano.yaml")
+    path = write(tmp_path, merged(vehicle="heavy_nano.yaml"))
+
+    # Test
+    mission = load_mission(path)
+
+    # Assert
+    assert mission.vehicle.name == "heavy_nano"
+    assert mission.vehicle.mass_kg == 0.3
+
+
+def test_that_points_on_the_flight_volume_boundary_are_inside(tmp_path: Path) -> None:
+    # Fixture: nano's volume is x, y in [-3, 3], z in [0, 3]
+    path = write(tmp_path, {"route": {"waypoints": [[-3, -3, 0], [3, 3, 3]]}})
+
+    # Test
+    mission = load_mission(path)
+
+    # Assert
+    assert mission.route.waypoints_m == ((-3.0, -3.0, 0.0), (3.0, 3.0, 3.0))
+
+
+def test_that_a_world_route_with_start_and_goal_loads(tmp_path: Path) -> None:
+    # Fixture: the loader only needs the world file to exist (it is parsed later)
+    (tmp_path / "worlds").mkdir()
+    (tmp_path / "worlds" / "empty.yaml").write_text("{}\n")
+    path = write(tmp_path, {"route": {"world": "worlds/empty.yaml", "start": [0, 0, 1], "goal": [2, 2, 1], "planner": "dijkstra"}})
+
+    # Test
+    route = load_mission(path).route
+
+    # Assert
+    assert route.waypoints_m is None
+    assert route.world == tmp_path / "worlds" / "empty.yaml"
+    assert (route.start_m, route.goal_m, route.planner) == ((0.0, 0.0, 1.0), (2.0, 2.0, 1.0), "dijkstra")
+
+
+# --- bad files --------------------------------------------------------------------------
+
+
+def test_that_malformed_yaml_gives_the_line_number(tmp_path: Path) -> None:
+    # Fixture: a tab cannot start a YAML token; it is on line 4
+    path = write(tmp_path, "name: x\nroute:\n  waypoints: [[0, 0, 1], [1, 1, 1]]\n\thold_s: 2\n")
+
+    # Test / Assert
+    expect_error(path, "", "line 4")
+
+
+def test_that_a_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    # Fixture
+    path = tmp_path / "nope.yaml"
+
+    # Test / Assert
+    expect_error(path, "", "cannot read")
+
+
+@pytest.mark.parametrize("text", ["", "- a\n- b\n", "just text\n"])
+def test_that_a_file_that_is_not_a_mapping_is_refused(tmp_path: Path, text: str) -> None:
+    # Fixture
+    path = write(tmp_path, text)
+
+    # Test / Assert
+    expect_error(path, "", "mapping")
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        (merged(hold=2.0), "hold"),
+        (merged(trajectory={"kind": "quintic", "speed": 0.5}), "trajectory.speed"),
+        (merged(route={"waypoints": MINIMAL["route"]["waypoints"], "waypoint": [[0, 0, 1]]}), "route.waypoint"),
+        (merged(controller={"kind": "pd", "gain": "seed_hardware"}), "controller.gain"),
+        (merged(controller={"gains": {"kp": [1, 1, 1], "kd": [1, 1, 1], "ki": [1, 1, 1]}}), "controller.gains.ki"),
+        (merged(filter={"eps": 0.01}), "filter.eps"),
+        (merged(emulator={"sead": 1}), "emulator.sead"),
+        (merged(emulator={"mocap": {"rate": 100}}), "emulator.mocap.rate"),
+    ],
+)
+def test_that_unknown_keys_are_refused_with_their_dotted_path(tmp_path: Path, data: dict[str, Any], field: str) -> None:
+    # Fixture
+    path = write(tmp_path, data)
+
+    # Test / Assert
+    expect_error(path, field, "unknown key")
+
+
+@pytest.mark.parametrize(
+    ("data", "field", "match"),
+    [
+        (merged(hold_s="two"), "hold_s", "expected a number"),
+        (merged(hold_s=True), "hold_s", "expected a number"),
+        (merged(name=7), "name", "expected text"),
+        (merged(vehicle=3), "vehicle", "expected text"),
+        (merged(trajectory=[1, 2]), "trajectory", "expected a mapping"),
+        (merged(trajectory={"kind": "spline"}), "trajectory.kind", "not one of"),
+        (merged(filter={"method": "kalman"}), "filter.method", "not one of"),
+        (merged(trajectory={"allocation": "fastest"}), "trajectory.allocation", "not one of"),
+        (merged(trajectory={"time_scaling": True}), "trajectory.time_scaling", "expected text"),
+        ({"route": {"waypoints": "up"}}, "route.waypoints", "expected a list"),
+        ({"route": {"waypoints": [[0, 0, 1], [1, 1]]}}, "route.waypoints[1]", "expected [x, y, z]"),
+        ({"route": {"waypoints": [["a", 0, 1], [1, 1, 1]]}}, "route.waypoints[0][0]", "expected a number"),
+        (merged(emulator={"seed": 1.5}), "emulator.seed", "non-negative integer"),
+        (merged(emulator={"seed": -1}), "emulator.seed", "non-negative integer"),
+        (merged(emulator={"mocap": {"scheduled_dropouts": [[28.0]]}}), "emulator.mocap.scheduled_dropouts[0]", "start_s"),
+        (merged(emulator={"start_m": [0, 0]}), "emulator.start_m", "expected [x, y, z]"),
+        (merged(trajectory={"segment_times_s": []}), "trajectory.segment_times_s", "expected a list"),
+    ],
+)
+def test_that_wrong_types_name_the_field(tmp_path: Path, data: dict[str, Any], field: str, match: str) -> None:
+    # Fixture
+    path = write(tmp_path, data)
+
+    # Test / Assert
+    expect_error(path, field, match)
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "field"),
+    [
+        ("route: {waypoints: [[0, 0, 1], [1, 1, 1]]}\nhold_s: .nan\n", "hold_s"),
+        ("route: {waypoints: [[0, 0, 1], [1, 1, 1]]}\ntrajectory: {speed_m_s: .inf}\n", "trajectory.speed_m_s"),
+        ("route: {waypoints: [[0, 0, 1], [1, 1, .nan]]}\n", "route.waypoints[1][2]"),
+        ("route: {waypoints: [[0, 0, 1], [-.inf, 1, 1]]}\n", "route.waypoints[1][0]"),
+        ("route: {waypoints: [[0, 0, 1], [1, 1, 1]]}\ncontroller: {gains: {kp: [1, .nan, 1], kd: [1, 1, 1]}}\n",
+         "controller.gains.kp[1]"),
+        ("route: {waypoints: [[0, 0, 1], [1, 1, 1]]}\nemulator: {mocap: {latency_s: .inf}}\n", "emulator.mocap.latency_s"),
+    ],
+)
+def test_that_nan_and_infinity_are_refused(tmp_path: Path, yaml_text: str, field: str) -> None:
+    # Fixture
+    path = write(tmp_path, yaml_text)
+
+    # Test / Assert
+    expect_error(path, field, "not finite")
+
+
+@pytest.mark.parametrize(
+    ("data", "field"),
+    [
+        (merged(trajectory={"speed_m_s": -0.5}), "trajectory.speed_m_s"),
+        (merged(trajectory={"speed_m_s": 0}), "trajectory.speed_m_s"),
+        (merged(trajectory={"segment_time_s": -3.0}), "trajectory.segment_time_s"),
+        (merged(trajectory={"segment_times_s": [-1.0]}), "trajectory.segment_times_s[0]"),
+        (merged(takeoff_speed_m_s=0.0), "takeoff_speed_m_s"),
+        (merged(land_speed_m_s=-0.3), "land_speed_m_s"),
+        (merged(hold_s=-1.0), "hold_s"),
+        (merged(pose_timeout_s=0.0), "pose_timeout_s"),
+        (merged(filter={"epsilon": -0.01}), "filter.epsilon"),
+        (merged(filter={"tolerance_m": 0.0}), "filter.tolerance_m"),
+        (merged(emulator={"setpoint_timeout_s": 0}), "emulator.setpoint_timeout_s"),
+        (merged(emulator={"true_mass_kg": -0.2}), "emulator.true_mass_kg"),
+        (merged(emulator={"physics_rate_hz": 200}), "emulator.physics_rate_hz"),
+        (merged(emulator={"mocap": {"rate_hz": 1000}}), "emulator.mocap.rate_hz"),
+        (merged(emulator={"mocap": {"dropout_probability": 1.5}}), "emulator.mocap.dropout_probability"),
+        (merged(emulator={"mocap": {"scheduled_dropouts": [[28.0, -0.4]]}}), "emulator.mocap.scheduled_dropouts[0][1]"),
+    ],
+)
+def test_that_out_of_range_speeds_and_times_are_refused(tmp_path: Path, data: dict[str, Any], field: str) -> None:
+    # Fixture
+    path = write(tmp_path, data)
+
+    # Test / Assert
+    expect_error(path, field, "must be")
+
+
+def test_that_a_zero_hold_is_allowed(tmp_path: Path) -> None:
+    # Fixture: hold_s is >= 0, not > 0
+    path = write(tmp_path, merged(hold_s=0))
+
+    # Test / Assert
+    assert load_mission(path).hold_s == 0.0
+
+
+@pytest.mark.parametrize("waypoints", [[[0, 0, 1]], []])
+def test_that_fewer_than_two_waypoints_are_refused(tmp_path: Path, waypoints: list[list[float]]) -> None:
+    # Fixture
+    path = write(tmp_path, {"route": {"waypoints": waypoints}})
+
+    # Test / Assert
+    expect_error(path, "route.waypoints", f"got {len(waypoints)}")
+
+
+@pytest.mark.parametrize(
+    ("route", "field"),
+    [
+        ({"waypoints": [[0, 0, 1], [3.5, 0, 1]]}, "route.waypoints[1]"),
+        ({"waypoints": [[0, 0, -0.1], [1, 0, 1]]}, "route.waypoints[0]"),
+        ({"waypoints": [[0, 0, 1], [1, 1, 1], [0, -3.01, 1]]}, "route.waypoints[2]"),
+        ({"waypoints": [[0, 0, 1], [0, 0, 3.2]]}, "route.waypoints[1]"),
+    ],
+)
+def test_that_waypoints_outside_the_flight_volume_are_refused(tmp_path: Path, route: dict[str, Any], field: str) -> None:
+    # Fixture: nano's volume is x, y in [-3, 3], z in [0, 3]
+    path = write(tmp_path, {"route": route})
+
+    # Test / Assert
+    expect_error(path, field, "outside the flight volume of vehicle 'nano'")
+
+
+def test_that_a_waypoint_fine_for_a_bigger_vehicle_is_still_refused_on_the_nano(tmp_path: Path) -> None:
+    # Fixture: 8 m east is inside px4_quad's +-10 m, outside nano's +-3 m
+    good = write(tmp_path, {"vehicle": "px4_quad", "route": {"waypoints": [[0, 0, 1], [8, 0, 2]]}}, "big.yaml")
+    bad = write(tmp_path, {"vehicle": "nano", "route": {"waypoints": [[0, 0, 1], [8, 0, 2]]}}, "small.yaml")
+
+    # Test
+    mission = load_mission(good)
+
+    # Assert
+    assert mission.route.waypoints_m == ((0.0, 0.0, 1.0), (8.0, 0.0, 2.0))
+    expect_error(bad, "route.waypoints[1]", "outside")
+
+
+def test_that_waypoints_may_name_a_world_to_be_checked_against(tmp_path: Path) -> None:
+    # Fixture
+    (tmp_path / "w.yaml").write_text("{}\n")
+    path = write(tmp_path, {"route": {"waypoints": [[0, 0, 1], [1, 1, 1]], "world": "w.yaml", "margin_m": 0.3}})
+
+    # Test
+    route = load_mission(path).route
+
+    # Assert
+    assert route.waypoints_m == ((0.0, 0.0, 1.0), (1.0, 1.0, 1.0))
+    assert route.world == tmp_path / "w.yaml"
+    assert route.margin_m == 0.3
+
+
+def test_that_a_world_start_outside_the_volume_is_refused(tmp_path: Path) -> None:
+    # Fixture
+    (tmp_path / "w.yaml").write_text("{}\n")
+    path = write(tmp_path, {"route": {"world": "w.yaml", "start": [0, 0, 5], "goal": [1, 1, 1]}})
+
+    # Test / Assert
+    expect_error(path, "route.start", "outside")
+
+
+@pytest.mark.parametrize(
+    ("route", "field", "match"),
+    [
+        ({"waypoints": [[0, 0, 1], [1, 1, 1]], "goal": [1, 1, 1]}, "route", "not both"),
+        ({"waypoints": [[0, 0, 1], [1, 1, 1]], "start": [0, 0, 1]}, "route", "not both"),
+        ({}, "route", "neither waypoints nor a world"),
+        ({"world": "w.yaml", "goal": [1, 1, 1]}, "route.start", "missing"),
+        ({"world": "w.yaml", "start": [1, 1, 1]}, "route.goal", "missing"),
+        ({"world": "nowhere.yaml", "start": [0, 0, 1], "goal": [1, 1, 1]}, "route.world", "no world file"),
+        ({"world": "w.yaml", "start": [0, 0, 1], "goal": [1, 1, 1], "planner": "rrt"}, "route.planner", "not one of"),
+    ],
+)
+def test_that_an_ambiguous_or_incomplete_route_is_refused(tmp_path: Path, route: dict[str, Any], field: str, match: str) -> None:
+    # Fixture
+    (tmp_path / "w.yaml").write_text("{}\n")
+    path = write(tmp_path, {"route": route})
+
+    # Test / Assert
+    expect_error(path, field, match)
+
+
+@pytest.mark.parametrize(
+    ("trajectory", "field"),
+    [
+        ({"speed_m_s": 0.5, "segment_time_s": 3.0}, "trajectory.segment_time_s"),
+        ({"speed_m_s": 0.5, "segment_times_s": [3.0]}, "trajectory.segment_times_s"),
+        ({"segment_time_s": 3.0, "segment_times_s": [3.0]}, "trajectory.segment_times_s"),
+        ({"allocation": "limits", "speed_m_s": 0.5}, "trajectory.speed_m_s"),
+        ({"allocation": "limits", "segment_time_s": 3.0}, "trajectory.segment_time_s"),
+    ],
+)
+def test_that_conflicting_timing_keys_are_refused(tmp_path: Path, trajectory: dict[str, Any], field: str) -> None:
+    # Fixture
+    path = write(tmp_path, merged(trajectory=trajectory))
+
+    # Test / Assert
+    expect_error(path, field, "conflicts with")
+
+
+@pytest.mark.parametrize(("text", "scaling"), [("off", "off"), ("'off'", "off"), ("auto", "auto")])
+def test_that_time_scaling_reads_off_and_auto_as_written(tmp_path: Path, text: str, scaling: str) -> None:
+    # Fixture: a bare off is a YAML 1.1 boolean; it must still mean "off"
+    path = write(tmp_path, f"route: {{waypoints: [[0, 0, 1], [1, 1, 1]]}}\ntrajectory: {{time_scaling: {text}}}\n")
+
+    # Test / Assert
+    assert load_mission(path).trajectory.time_scaling == scaling
+
+
+def test_that_segment_times_must_match_the_number_of_segments(tmp_path: Path) -> None:
+    # Fixture: two waypoints are one segment
+    path = write(tmp_path, merged(trajectory={"segment_times_s": [2.0, 2.0]}))
+
+    # Test / Assert
+    expect_error(path, "trajectory.segment_times_s", "has 2 times for 1 segments")
+
+
+def test_that_one_timing_key_replaces_the_default_speed(tmp_path: Path) -> None:
+    # Fixture
+    path = write(tmp_path, merged(trajectory={"segment_times_s": [4.0]}))
+
+    # Test
+    trajectory = load_mission(path).trajectory
+
+    # Assert: no average speed is left over from the default
+    assert trajectory.segment_times_s == (4.0,)
+    assert trajectory.speed_m_s is None
+    assert trajectory.segment_time_s is None
+
+
+@pytest.mark.parametrize(
+    ("controller", "field", "match"),
+    [
+        ({"gains": "seed_lab"}, "controller.gains", "unknown preset"),
+        ({"gains": 11}, "controller.gains", "preset name or a mapping"),
+        ({"gains": {"kp": [11, 11], "kd": [6, 6, 6]}}, "controller.gains.kp", "expected [x, y, z]"),
+        ({"gains": {"kp": [11, 11, 11]}}, "controller.gains.kd", "missing"),
+        ({"gains": {"kp": [11, 11, 11], "kd": [6, -6, 6]}}, "controller.gains.kd[1]", "must be > 0"),
+        ({"gains": {"kp": [0, 11, 11], "kd": [6, 6, 6]}}, "controller.gains.kp[0]", "must be > 0"),
+        ({"gains": {"kp": [11, 11, "x"], "kd": [6, 6, 6]}}, "controller.gains.kp[2]", "expected a number"),
+        ({"kind": "lqr"}, "controller.kind", "not one of"),
+    ],
+)
+def test_that_bad_gains_are_refused(tmp_path: Path, controller: dict[str, Any], field: str, match: str) -> None:
+    # Fixture
+    path = write(tmp_path, merged(controller=controller))
+
+    # Test / Assert
+    expect_error(path, field, match)
+
+
+@pytest.mark.parametrize("vehicle", ["blimp", "missing_profile.yaml"])
+def test_that_an_unknown_vehicle_is_refused(tmp_path: Path, vehicle: str) -> None:
+    # Fixture
+    path = write(tmp_path, merged(vehicle=vehicle))
+
+    # Test / Assert
+    err = expect_error(path, "vehicle", "no such vehicle profile")
+    assert "nano" in err.fix and "px4_quad" in err.fix
+
+
+def test_that_a_broken_vehicle_file_is_reported_against_the_mission(tmp_path: Path) -> None:
+    # Fixture: a profile that cannot lift itself
+    profile = yaml.safe_load((Path(__file__).resolve().parents[2] / "flight" / "vehicles" / "nano.yaml").read_text())
+    profile["max_thrust_n"] = 1.0
+    write(tmp_path, profile, "weak.yaml")
+    path = write(tmp_path, merged(vehicle="weak.yaml"))
+
+    # Test / Assert: the mission's field, and the profile's file in the text
+    err = expect_error(path, "vehicle", "cannot lift")
+    assert "weak.yaml" in err.problem
+
+
+def test_that_yaw_may_be_negative_but_must_be_finite(tmp_path: Path) -> None:
+    # Fixture
+    good = write(tmp_path, merged(trajectory={"yaw_rad": -1.2}), "a.yaml")
+    bad = write(tmp_path, "route: {waypoints: [[0, 0, 1], [1, 1, 1]]}\ntrajectory: {yaw_rad: -.inf}\n", "b.yaml")
+
+    # Test
+    yaw = load_mission(good).trajectory.yaw_rad
+
+    # Assert
+    assert yaw == -1.2 and math.isfinite(yaw)
+    expect_error(bad, "trajectory.yaw_rad", "not finite")
