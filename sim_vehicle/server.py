@@ -33,6 +33,7 @@ from flight.frames import (
     quaternion_enu_flu_to_ned_frd,
     quaternion_ned_frd_to_enu_flu,
 )
+from flight.link import split_frames
 from flight.transport import UdpTransport
 from flight.vehicle import VehicleProfile
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
@@ -205,17 +206,20 @@ class EmulatorServer:
 
     def _handle_datagram(self, data: bytes) -> bool:
         """Apply every packet of a datagram; True if it held the awaited tick reply."""
-        try:
-            messages = self._mav.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises bare errors on garbage
-            self.stats.bad_packets += 1
-            return False
+        frames, garbage = split_frames(data)
+        self.stats.bad_packets += garbage
+        messages = []
+        for frame in frames:
+            try:
+                messages.append(self._mav.decode(frame))
+            except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
+                self.stats.bad_packets += 1
         replied = False
         sim = self.sim
         now = sim.time_s
         own = self.config.system_id
         for msg in messages:
-            msg_id = getattr(msg, "id", -1)
+            msg_id = msg.get_msgId()
             if msg_id < 0:
                 self.stats.bad_packets += 1
                 continue
