@@ -203,7 +203,9 @@ class _Reader:
         return value
 
     def mapping(self, key: str) -> Mapping[str, Any]:
-        value = self.data.get(key) or {}
+        value = self.data.get(key)
+        if value is None:
+            return {}
         if not isinstance(value, Mapping):
             raise ConfigError(self.source, self.field(key), f"expected a mapping, got {value!r}", f"write {key}: {{...}} or an indented block")
         return value

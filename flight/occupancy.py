@@ -279,7 +279,7 @@ def segment_box_distance_m(a_m: ArrayLike, b_m: ArrayLike, boxes_m: ArrayLike) -
     lo = boxes[:, 0::2]
     hi = boxes[:, 1::2]
     k = boxes.shape[0]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t_planes = np.concatenate([(lo - a) / d, (hi - a) / d], axis=1)
     t_planes = np.clip(np.nan_to_num(t_planes, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
     ends = np.sort(np.concatenate([np.zeros((k, 1)), np.ones((k, 1)), t_planes], axis=1), axis=1)
@@ -291,7 +291,7 @@ def segment_box_distance_m(a_m: ArrayLike, b_m: ArrayLike, boxes_m: ArrayLike) -
     target = np.where(below, lo[:, None, :], hi[:, None, :])
     num = np.sum(np.where(active, d * (target - a), 0.0), axis=-1)
     den = np.sum(np.where(active, d * d, 0.0), axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t_star = np.where(den > 0.0, num / den, mids)
     t_star = np.clip(t_star, ends[:, :-1], ends[:, 1:])
     t_all = np.concatenate([ends, t_star], axis=1)

@@ -191,6 +191,7 @@ def test_that_the_tlog_holds_both_directions_and_reads_with_pymavlink(fly_lockst
     counts: dict[str, int] = {}
     while (msg := log.recv_match()) is not None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    log.close()
     # Assert
     for name in ("HEARTBEAT", "ATT_POS_MOCAP", "SET_ATTITUDE_TARGET", "COMMAND_LONG", "COMMAND_ACK", "TIMESYNC"):
         assert counts.get(name, 0) > 0, name
