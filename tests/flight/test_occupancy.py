@@ -180,6 +180,17 @@ def test_that_segment_box_distance_is_the_true_minimum(a: np.ndarray, b: np.ndar
     assert exact >= sampled - step / 2 - 1e-9
 
 
+def test_that_a_denormal_segment_direction_does_not_overflow() -> None:
+    # Fixture: found by Hypothesis; 1/5e-324 overflows.
+    a, b = np.zeros(3), np.array([0.0, 0.0, 5e-324])
+
+    # Test
+    d = segment_box_distance_m(a, b, np.array([[0.5, 1.0, 0.0, 1.0, 0.0, 1.0]]))
+
+    # Assert
+    assert d[0] == pytest.approx(0.5)
+
+
 def test_that_a_segment_through_a_block_is_not_free_but_one_beside_it_is() -> None:
     # Fixture
     world = World((0.0, 4.0, 0.0, 4.0, 0.0, 2.0), (Block((1.9, 2.1, 0.0, 4.0, 0.0, 2.0)),))
