@@ -5,6 +5,7 @@ it starts the bundled emulator as a child process when no address is given,
 opens the UDP link, and writes::
 
     RUN_DIR/mission.yaml   the mission as flown (vehicle and emulator resolved)
+    RUN_DIR/plan.json      world, planned path, waypoints, trajectory samples (``flight plan --json``)
     RUN_DIR/samples.csv    one row per control tick (columns: offboard.SAMPLE_COLUMNS)
     RUN_DIR/traffic.tlog   every MAVLink packet both ways (pymavlink's mavlogdump.py reads it)
     RUN_DIR/summary.json   outcome, Tables I-II numbers, events, link counters
@@ -220,6 +221,7 @@ def fly(
         emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed,
                                                share_core=options.lockstep)
     _write_mission(run_dir, mission, emulator)
+    _write_plan(run_dir, mission, plan)
     for sink in sinks:
         sink.start(mission, plan)
     wall_origin_us = int(time.time() * 1e6)
@@ -293,6 +295,16 @@ def _write_mission(run_dir: Path, mission: Mission, emulator: EmulatorProcess | 
     if emulator is not None:
         doc["emulator_args"] = emulator.args
     (run_dir / "mission.yaml").write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+
+
+def _write_plan(run_dir: Path, mission: Mission, plan: FlightPlan) -> None:
+    # Enough to redraw the scene later without the mission's files (replays, reports).
+    samples = max(2, int(plan.trajectory.duration_s * 20.0) + 1)
+    doc = plan.to_json(mission, samples)
+    if plan.world is not None:
+        doc["world"] = {"name": plan.world.name, "bounds_m": list(plan.world.bounds_m),
+                        "blocks_m": plan.world.blocks_array().tolist()}
+    (run_dir / "plan.json").write_text(json.dumps(doc) + "\n", encoding="utf-8")
 
 
 def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, result: FlightResult) -> dict[str, Any]:
