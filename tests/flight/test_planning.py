@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from flight.planning import (
     search_voxels,
 )
 from flight.simplify import check_waypoints_free
-from flight.world import Block, World
+from flight.world import Block, World, load_world
 
 
 def random_occupancy(rng: np.random.Generator, shape: tuple[int, int, int], fraction: float) -> np.ndarray:
@@ -400,3 +401,27 @@ def test_that_check_waypoints_free_passes_a_planned_route_and_can_check_segments
     # Assert: the same endpoints joined directly cross the wall.
     with pytest.raises(PlanningError, match=r"segment from waypoint 0 .* to waypoint 1 .* block 0"):
         check_waypoints_free(world, [[1.0, 1.0, 1.0], [3.0, 1.0, 1.0]], 0.2, check_segments=True)
+
+
+BUNDLED_QUERIES = {
+    "maze": ([-2.4, -2.4, 1.0], [2.4, -2.4, 1.0]),
+    "forest": ([-2.6, -0.2, 1.2], [2.6, 0.4, 1.5]),
+    "window": ([-2.0, -1.5, 1.0], [2.0, 1.5, 1.6]),
+    "over_under": ([-2.5, 0.0, 1.2], [2.5, 0.0, 1.2]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLED_QUERIES))
+def test_that_each_bundled_world_plans_its_suggested_route_clear_of_blocks_and_walls(name: str) -> None:
+    # Fixture
+    world = load_world(Path(__file__).resolve().parents[2] / "missions" / "worlds" / f"{name}.yaml")
+    start, goal = BUNDLED_QUERIES[name]
+
+    # Test
+    route = plan_route(world, start, goal)
+
+    # Assert
+    tol = route.grid.move_tolerance_m()
+    assert min_distance_to_boxes(route.waypoints_m, world.blocks_array(), 0.005) >= 0.2 - tol - 1e-9
+    assert np.all(route.grid.wall_clearance_m(route.plan.path_m) >= 0.2 - 1e-9)
+    assert route.plan.cost_m > float(np.linalg.norm(np.subtract(goal, start))) + 0.1  # the obstacles matter
