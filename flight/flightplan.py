@@ -27,7 +27,7 @@ from flight.mission import Mission
 from flight.occupancy import OccupancyGrid
 from flight.planning import RouteResult, check_waypoints_free, plan_route
 from flight.simplify import first_collision
-from flight.timing import check_feasibility, fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
+from flight.timing import fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
 from flight.trajectory import Trajectory, segment_times_from_speed
 from flight.waypoints import chord_filter_indices, remove_duplicates, seed_filter_indices
 from flight.world import World, load_world
@@ -120,7 +120,23 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
     if len(waypoints) < 2 or np.allclose(waypoints[0], waypoints[-1]) and len(waypoints) == 2 and times is None:
         raise ConfigError(src, "route", "the route has no length after filtering", "give at least two distinct waypoints, or fixed segment times for a hover")
     trajectory, waypoints, repairs = _fit(mission, waypoints, times, grid, path)
+    if grid is not None:
+        _check_vertical_legs(src, grid, waypoints)
     return FlightPlan(trajectory, waypoints, world, route, grid, repairs, time.perf_counter() - started)
+
+
+def _check_vertical_legs(src: str, grid: OccupancyGrid, waypoints: NDArray[np.float64]) -> None:
+    """The vehicle climbs from the floor to the first waypoint and sinks from the last one:
+    those columns must be clear too (from the margin above the floor, which is a wall)."""
+    tolerance = grid.move_tolerance_m(26)
+    floor = grid.origin_m[2] + grid.margin_m + tolerance
+    for which, point in (("take-off", waypoints[0]), ("landing", waypoints[-1])):
+        bottom = np.array([point[0], point[1], min(point[2], floor)])
+        if not grid.segment_is_free(bottom, point, tolerance_m=tolerance):
+            x, y, z = (float(v) for v in point)
+            raise PlanningError(f"{src}: the {which} column below ({x:.3f}, {y:.3f}, {z:.3f}) m is blocked: "
+                                f"the vehicle climbs and lands vertically there; move the "
+                                f"{'start' if which == 'take-off' else 'goal'} over free floor")
 
 
 def _filter(mission: Mission, points: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -1,0 +1,63 @@
+"""End-to-end flights of the planned worlds (issue 3) and the seed's trajectories 3-4 (issue 4).
+
+Lockstep, real loopback UDP, the emulator's default noise and the seed's gains.
+The flown positions are checked against the world's boxes themselves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from flight.offboard import SAMPLE_COLUMNS
+from flight.world import load_world
+
+MISSIONS = Path(__file__).resolve().parents[2] / "missions"
+FlyFn = Callable[..., tuple[dict[str, Any], Path]]
+
+# Seed Table I average position errors (m) per axis: the rows to beat.
+SEED_ROWS = {
+    "trajectory3_helix_slow": (0.0136, 0.0293, 0.0527),
+    "trajectory3_helix_fast": (0.0110, 0.0299, 0.0538),
+    "trajectory4_zigzag_cubic": (0.0182, 0.0384, 0.0552),
+    "trajectory4_zigzag_quintic": (0.0149, 0.0443, 0.0560),
+    # The seed flew no min-snap: beat the better of its two zig-zag rows on every axis.
+    "trajectory4_zigzag_minsnap": (0.0149, 0.0384, 0.0552),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["maze_astar", "forest_astar", "window_astar", "over_under_astar"])
+def test_that_planned_missions_fly_clear_of_every_obstacle(fly_lockstep: FlyFn, name: str) -> None:
+    # Fixture / Test
+    summary, run_dir = fly_lockstep(MISSIONS / f"{name}.yaml")
+    # Assert
+    assert summary["completed"], summary["events"]
+    samples = np.loadtxt(run_dir / "samples.csv", delimiter=",", skiprows=1)
+    xyz = [SAMPLE_COLUMNS.index(c) for c in ("x_m", "y_m", "z_m")]
+    flown = samples[:, xyz]
+    world = load_world(MISSIONS / "worlds" / f"{name.removesuffix('_astar')}.yaml")
+    boxes = world.blocks_array()
+    lo, hi = boxes[:, 0::2], boxes[:, 1::2]
+    gap = np.maximum(np.maximum(lo[None] - flown[:, None], 0.0), flown[:, None] - hi[None])
+    clearance = np.sqrt((gap * gap).sum(axis=-1)).min()
+    assert clearance > 0.1, f"flew within {clearance:.3f} m of a block"
+    assert max(summary["position_error"]["max"]) < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(SEED_ROWS))
+def test_that_the_seed_trajectories_are_tracked_better_than_table_i(fly_lockstep: FlyFn, name: str) -> None:
+    # Fixture / Test
+    summary, _ = fly_lockstep(MISSIONS / f"{name}.yaml")
+    # Assert
+    assert summary["completed"], summary["events"]
+    for axis, (ours, seed) in enumerate(zip(summary["position_error"]["average"], SEED_ROWS[name])):
+        assert ours < seed, f"axis {'xyz'[axis]}: {ours:.4f} not below the seed's {seed}"
+    if "helix" in name:
+        expected = 41.0 if name.endswith("slow") else 26.0
+        assert summary["trajectory_duration_s"] == pytest.approx(expected, rel=0.03)
