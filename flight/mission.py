@@ -10,8 +10,10 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
     description: ...              # free text
     vehicle: nano                 # bundled profile name, or a profile YAML path
     controller:
-      kind: pd                    # the seed's PD law, eqs. (2), (3), (7)
+      kind: pd                    # pd: the seed's law, eqs. (2), (3), (7); geometric: exact
+                                  # thrust vector + attitude, with integral action
       gains: seed_hardware        # seed_hardware | seed_simulation | {kp: [..], kd: [..]}
+      integral: {ki: [0, 0, 4], limit_m_s2: 2.0}   # geometric only
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
@@ -52,7 +54,7 @@ from typing import Any
 
 import yaml
 
-from flight.control import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains
+from flight.control import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains, IntegralGains
 from flight.errors import ConfigError
 from flight.frames import Vector3
 from flight.vehicle import VehicleProfile, load_vehicle
@@ -78,10 +80,12 @@ PLANNERS = ("astar", "dijkstra")
 
 @dataclass(frozen=True, slots=True)
 class ControllerSpec:
-    """Which position controller, with which gains."""
+    """Which position controller (``pd``: the seed's law; ``geometric``: nonlinear with
+    integral action), with which gains."""
 
     kind: str
     gains: Gains
+    integral: IntegralGains = IntegralGains()
 
 
 @dataclass(frozen=True, slots=True)
@@ -322,14 +326,17 @@ def check_flight_volume(mission: Mission, source: str | None = None) -> None:
 
 
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
-    r = _Reader(src, data, "controller.", {"kind", "gains"})
-    kind = r.text("kind", "pd", ("pd",))
+    r = _Reader(src, data, "controller.", {"kind", "gains", "integral"})
+    kind = r.text("kind", "pd", ("pd", "geometric"))
+    integral = _integral(src, r.mapping("integral")) if r.has("integral") else IntegralGains()
+    if r.has("integral") and kind != "geometric":
+        raise ConfigError(src, "controller.integral", "only the geometric controller has integral action", "remove it, or set controller.kind: geometric")
     gains_raw = data.get("gains", "seed_hardware")
     if isinstance(gains_raw, str):
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw])
+        return ControllerSpec(kind, presets[gains_raw], integral)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -341,7 +348,18 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]))  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral)  # type: ignore[arg-type]
+
+
+def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:
+    r = _Reader(src, data, "controller.integral.", {"ki", "limit_m_s2"})
+    ki = IntegralGains().ki
+    if r.has("ki"):
+        value = data["ki"]
+        if not isinstance(value, (list, tuple)) or len(value) != 3:
+            raise ConfigError(src, "controller.integral.ki", f"expected [x, y, z], got {value!r}", "give three gains, e.g. [0, 0, 4]")
+        ki = tuple(_number(src, f"controller.integral.ki[{i}]", v, strict=False) for i, v in enumerate(value))  # type: ignore[assignment]
+    return IntegralGains(ki=ki, limit_m_s2=r.number("limit_m_s2", 2.0))
 
 
 def _route(src: str, data: Mapping[str, Any], base: Path) -> RouteSpec:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from flight.control import PDController
+from flight.control import GeometricController, PDController
 from flight.errors import ConfigError, LinkTimeout
 from flight.link import MavlinkLink, TlogWriter
 from flight.metrics import tracking_errors
@@ -180,14 +180,13 @@ class EmulatorProcess:
             self._proc.communicate()
 
 
-def _controller(mission: Mission) -> PDController:
+def _controller(mission: Mission) -> PDController | GeometricController:
     v = mission.vehicle
-    return PDController(
-        mission.controller.gains,
-        mass_kg=v.mass_kg,
-        max_thrust_n=v.max_thrust_n,
-        max_tilt_rad=math.radians(v.limits.max_tilt_deg),
-    )
+    spec = mission.controller
+    limits = {"mass_kg": v.mass_kg, "max_thrust_n": v.max_thrust_n, "max_tilt_rad": math.radians(v.limits.max_tilt_deg)}
+    if spec.kind == "geometric":
+        return GeometricController(spec.gains, integral=spec.integral, **limits)
+    return PDController(spec.gains, **limits)
 
 
 def fly(

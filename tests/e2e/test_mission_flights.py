@@ -61,3 +61,35 @@ def test_that_the_seed_trajectories_are_tracked_better_than_table_i(fly_lockstep
     if "helix" in name:
         expected = 41.0 if name.endswith("slow") else 26.0
         assert summary["trajectory_duration_s"] == pytest.approx(expected, rel=0.03)
+
+
+@pytest.mark.slow
+def test_that_the_geometric_controller_holds_height_through_fast_turns_where_pd_sags(fly_lockstep: FlyFn) -> None:
+    # Fixture / Test: the same fast zig-zag (27 degree peak tilt) with both controllers.
+    pd, _ = fly_lockstep(MISSIONS / "trajectory4_zigzag_fast_pd.yaml")
+    geometric, _ = fly_lockstep(MISSIONS / "trajectory4_zigzag_fast_geometric.yaml")
+    # Assert
+    assert pd["completed"] and geometric["completed"]
+    z_pd, z_geo = pd["position_error"]["average"][2], geometric["position_error"]["average"][2]
+    assert z_geo < z_pd / 3, (z_pd, z_geo)
+    assert max(geometric["position_error"]["average"]) <= max(pd["position_error"]["average"])
+
+
+@pytest.mark.slow
+def test_that_integral_action_absorbs_an_unknown_mass(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
+    # Fixture: believed 0.2 kg, true 0.22 kg (the seed had no scale); PD sags ~9 cm here.
+    path = write_mission({
+        "controller": {"kind": "geometric", "gains": "seed_hardware"},
+        "route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]},
+        "trajectory": {"segment_time_s": 3.0},
+        "hold_s": 4.0,
+        "emulator": {"true_mass_kg": 0.22},
+    })
+    # Test
+    summary, run_dir = fly_lockstep(path)
+    # Assert: the height error dies out during the hold.
+    assert summary["completed"], summary["events"]
+    samples = np.loadtxt(run_dir / "samples.csv", delimiter=",", skiprows=1)
+    hold = samples[samples[:, SAMPLE_COLUMNS.index("phase")] == 7]
+    z = hold[:, SAMPLE_COLUMNS.index("z_m")]
+    assert abs(1.0 - z[-100:].mean()) < 0.005

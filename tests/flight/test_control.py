@@ -276,3 +276,80 @@ def test_that_commands_always_respect_the_limits(
     assert abs(cmd.roll_rad) <= 35.0 * DEG
     assert abs(cmd.pitch_rad) <= 35.0 * DEG
     assert 0.0 <= cmd.thrust_n <= 4.9
+
+
+# --------------------------------------------------------------- geometric controller
+
+
+def _geometric(**kwargs: object) -> "GeometricController":
+    from flight.control import GeometricController, IntegralGains
+
+    return GeometricController(
+        SEED_HARDWARE_GAINS, mass_kg=0.2, max_thrust_n=4.9, max_tilt_rad=math.radians(35),
+        integral=kwargs.get("integral", IntegralGains(ki=(0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+    )
+
+
+def test_that_the_geometric_controller_hovers_on_m_g_level_with_the_setpoint_yaw() -> None:
+    # Fixture
+    controller = _geometric()
+    # Test
+    command = controller.update(state(), setpoint(yaw_rad=0.7))
+    # Assert
+    assert command.thrust_n == pytest.approx(0.2 * 9.81)
+    assert command.roll_rad == pytest.approx(0.0, abs=1e-12)
+    assert command.pitch_rad == pytest.approx(0.0, abs=1e-12)
+    assert command.yaw_rad == pytest.approx(0.7)
+
+
+@given(ax=st.floats(-5, 5), ay=st.floats(-5, 5), az=st.floats(-3, 3), yaw=st.floats(-3.1, 3.1))
+def test_that_the_geometric_controller_realises_the_commanded_acceleration_exactly(ax: float, ay: float, az: float, yaw: float) -> None:
+    # Fixture: a feed-forward acceleration only (zero errors), within the tilt limit.
+    controller = _geometric()
+    horizontal = math.hypot(ax, ay)
+    if horizontal > (9.81 + az) * math.tan(math.radians(34)):
+        return
+    # Test
+    command = controller.update(state(), setpoint(acceleration=(ax, ay, az), yaw_rad=yaw))
+    # Assert: thrust |f| along the commanded body z axis, minus gravity, gives back a_c
+    # (the seed's eq. (4) without the small-angle approximation of eq. (6)).
+    q = quaternion_from_euler(command.roll_rad, command.pitch_rad, command.yaw_rad)
+    thrust = 0.2 * math.sqrt(ax * ax + ay * ay + (9.81 + az) ** 2)
+    realised = rotate_vector(q, (0.0, 0.0, thrust / 0.2))
+    assert realised[0] == pytest.approx(ax, abs=1e-9)
+    assert realised[1] == pytest.approx(ay, abs=1e-9)
+    assert realised[2] - 9.81 == pytest.approx(az, abs=1e-9)
+    assert command.yaw_rad == pytest.approx(math.remainder(yaw, 2 * math.pi), abs=1e-9)
+
+
+def test_that_the_geometric_controller_limits_tilt_but_keeps_the_vertical_thrust() -> None:
+    # Fixture: an impossible 20 m/s^2 sideways request.
+    controller = _geometric()
+    # Test
+    command = controller.update(state(), setpoint(acceleration=(20.0, 0.0, 0.0)))
+    # Assert
+    q = quaternion_from_euler(command.roll_rad, command.pitch_rad, command.yaw_rad)
+    body_z = rotate_vector(q, (0.0, 0.0, 1.0))
+    assert math.degrees(math.acos(body_z[2])) == pytest.approx(35.0, abs=1e-6)
+    assert command.saturated
+    # The measured attitude is level, so the thrust projected on it is exactly m g.
+    assert command.thrust_n == pytest.approx(0.2 * 9.81)
+
+
+def test_that_the_integral_builds_up_against_a_steady_error_and_is_clamped() -> None:
+    # Fixture: a steady 10 cm sag, integrated at 100 Hz for 20 s.
+    from flight.control import IntegralGains
+
+    controller = _geometric(integral=IntegralGains(ki=(0.0, 0.0, 4.0), limit_m_s2=2.0))
+    below = (0.0, 0.0, 0.9)
+    # Test
+    for k in range(101):
+        controller.update(EstimatedState(k * 0.01, below, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0), setpoint())
+    after_1s = controller.integral_m_s2[2]
+    for k in range(101, 2001):
+        controller.update(EstimatedState(k * 0.01, below, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.0, 0.0), setpoint())
+    # Assert: ki * integral(0.1 m dt) over 1 s = 0.4 m/s^2; the clamp stops it at 2 m/s^2.
+    assert after_1s == pytest.approx(0.4, rel=1e-6)
+    assert controller.integral_m_s2[2] == pytest.approx(2.0)
+    controller.reset()
+    assert controller.integral_m_s2 == (0.0, 0.0, 0.0)
