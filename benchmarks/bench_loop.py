@@ -28,8 +28,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from flight.mission import MocapSpec, load_mission  # noqa: E402
-from flight.runner import RunOptions, fly  # noqa: E402
+from flight.mission import load_mission
+from flight.runner import RunOptions, fly
 
 
 def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
@@ -86,7 +86,7 @@ def realtime_latency(out: Path) -> list[float]:
     captured: list[list[float]] = []
 
     def keep(flight) -> None:  # type: ignore[no-untyped-def]
-        captured.append(flight._result.latencies_s)  # noqa: SLF001
+        captured.append(flight._result.latencies_s)
 
     fly(mission, RunOptions(lockstep=False, speed=1.0, run_dir=out / "latency"), on_flight=keep)
     return captured[0]

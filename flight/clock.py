@@ -42,5 +42,4 @@ class SimClock:
 
     def advance_to(self, time_s: float) -> None:
         """Move to ``time_s`` (ignored if it lies in the past)."""
-        if time_s > self._now:
-            self._now = time_s
+        self._now = max(self._now, time_s)

@@ -16,6 +16,8 @@ raised.  The hierarchy::
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 __all__ = [
     "CommandRejected",
     "ConfigError",
@@ -87,7 +89,7 @@ class CommandRejected(LinkError):
         The MAV_RESULT value that came back.
     """
 
-    RESULT_NAMES = {
+    RESULT_NAMES: ClassVar[dict[int, str]] = {
         0: "ACCEPTED",
         1: "TEMPORARILY_REJECTED",
         2: "DENIED",

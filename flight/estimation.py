@@ -64,7 +64,7 @@ class EstimatedState:
 class _AxisFilter:
     """Constant-velocity Kalman filter on one axis (plain floats, hot path)."""
 
-    __slots__ = ("p", "v", "p00", "p01", "p11")
+    __slots__ = ("p", "p00", "p01", "p11", "v")
 
     def __init__(self, position: float, velocity_var: float, position_var: float) -> None:
         self.p = position

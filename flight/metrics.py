@@ -51,7 +51,7 @@ def tracking_errors(samples: np.ndarray, columns: Sequence[str]) -> dict[str, An
         return rows[:, [index[n] for n in names]] if len(rows) else np.zeros((0, 3))
 
     return {
-        "samples": int(len(rows)),
+        "samples": len(rows),
         "position_error": axis_errors(cols("x_m", "y_m", "z_m"), cols("x_des_m", "y_des_m", "z_des_m")),
         "velocity_error": axis_errors(cols("vx_m_s", "vy_m_s", "vz_m_s"), cols("vx_des_m_s", "vy_des_m_s", "vz_des_m_s")),
     }

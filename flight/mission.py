@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +85,7 @@ class ControllerSpec:
 
     kind: str
     gains: Gains
-    integral: IntegralGains = IntegralGains()
+    integral: IntegralGains = field(default_factory=IntegralGains)
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,11 +314,11 @@ def check_flight_volume(mission: Mission, source: str | None = None) -> None:
         value = getattr(mission.route, key)
         if value is not None:
             points.append((f"route.{key[:-2]}", value))
-    for field, p in points:
+    for where, p in points:
         if not mission.vehicle.contains(p):
             raise ConfigError(
                 src,
-                field,
+                where,
                 f"{list(p)} is outside the flight volume of vehicle '{mission.vehicle.name}' "
                 f"(x {x0:g}..{x1:g}, y {y0:g}..{y1:g}, z {z0:g}..{z1:g} m)",
                 "move the point inside, or fly a vehicle profile with a larger flight_volume_m",

@@ -25,18 +25,18 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 import yaml
 
 from flight.control import GeometricController, PDController
 from flight.errors import ConfigError, LinkTimeout
+from flight.flightplan import FlightPlan, make_flight_plan
 from flight.link import MavlinkLink, TlogWriter
 from flight.metrics import tracking_errors
 from flight.mission import Mission
 from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase
-from flight.flightplan import FlightPlan, make_flight_plan
 from flight.sinks import FlightSink
 from flight.trajectory import Trajectory
 from flight.transport import UdpTransport, open_transport
@@ -138,7 +138,7 @@ class EmulatorProcess:
         """Command-line options passed to ``sim-vehicle``."""
         return list(self._args)
 
-    def __enter__(self) -> EmulatorProcess:
+    def __enter__(self) -> Self:
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "sim_vehicle", *self._args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -259,7 +259,7 @@ def _fly_over(
 
     def stamp() -> int:
         # Lockstep records carry simulated time on the wall clock's epoch.
-        now = flight._now if (flight is not None and options.lockstep) else time.monotonic() - wall_start  # noqa: SLF001
+        now = flight._now if (flight is not None and options.lockstep) else time.monotonic() - wall_start
         return wall_origin_us + int(now * 1e6)
 
     link = MavlinkLink(transport, tlog=TlogWriter(tlog_file, stamp))
@@ -280,8 +280,9 @@ def _fly_over(
     finally:
         link.close()
     stats = link.stats
-    result.events.append((round(result.sim_time_s, 6), f"link: {stats.packets_received} packets in, {stats.packets_sent} out, "
-                                                   f"{stats.bad_packets} bad, {stats.foreign_packets} foreign"))
+    counters = (f"link: {stats.packets_received} packets in, {stats.packets_sent} out, "
+                f"{stats.bad_packets} bad, {stats.foreign_packets} foreign")
+    result.events.append((round(result.sim_time_s, 6), counters))
     result.link_stats = dataclasses.asdict(stats)
     return result
 
@@ -321,7 +322,7 @@ def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, resu
         "trajectory_duration_s": float(trajectory.duration_s),
         "vehicle": mission.vehicle.name,
         "duration_s": duration,
-        "samples": int(len(samples)),
+        "samples": len(samples),
         "tracked_samples": errors["samples"],
         "wall_time_s": result.wall_time_s,
         "position_error": errors["position_error"],

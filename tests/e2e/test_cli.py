@@ -17,7 +17,7 @@ MISSIONS = ROOT / "missions"
 
 
 def _run(*args: str, cwd: Path | None = None, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "flight", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "flight", *args], check=False, capture_output=True, text=True,
                           timeout=timeout, cwd=cwd or ROOT)
 
 
@@ -147,7 +147,7 @@ def test_that_ctrl_c_in_flight_lands_and_disarms(tmp_path: Path) -> None:
         if "HOLD" in line:
             break
     os.kill(proc.pid, signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
+    _, err = proc.communicate(timeout=120)
     # Assert
     assert proc.returncode == 1, err
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -160,7 +160,7 @@ def test_that_ctrl_c_in_flight_lands_and_disarms(tmp_path: Path) -> None:
 
 def test_that_sim_vehicle_help_documents_every_option() -> None:
     # Test
-    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--help"], capture_output=True, text=True, timeout=60)
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--help"], check=False, capture_output=True, text=True, timeout=60)
     # Assert
     assert result.returncode == 0
     for option in ("--listen", "--vehicle", "--mass", "--lockstep", "--speed", "--physics-rate", "--mocap-rate",

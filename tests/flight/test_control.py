@@ -14,6 +14,8 @@ from flight.control import (
     SEED_SIMULATION_GAINS,
     AttitudeCommand,
     Gains,
+    GeometricController,
+    IntegralGains,
     PDController,
 )
 from flight.estimation import EstimatedState
@@ -281,9 +283,7 @@ def test_that_commands_always_respect_the_limits(
 # --------------------------------------------------------------- geometric controller
 
 
-def _geometric(**kwargs: object) -> "GeometricController":
-    from flight.control import GeometricController, IntegralGains
-
+def _geometric(**kwargs: object) -> GeometricController:
     return GeometricController(
         SEED_HARDWARE_GAINS, mass_kg=0.2, max_thrust_n=4.9, max_tilt_rad=math.radians(35),
         integral=kwargs.get("integral", IntegralGains(ki=(0.0, 0.0, 0.0))),  # type: ignore[arg-type]
@@ -338,8 +338,6 @@ def test_that_the_geometric_controller_limits_tilt_but_keeps_the_vertical_thrust
 
 def test_that_the_integral_builds_up_against_a_steady_error_and_is_clamped() -> None:
     # Fixture: a steady 10 cm sag, integrated at 100 Hz for 20 s.
-    from flight.control import IntegralGains
-
     controller = _geometric(integral=IntegralGains(ki=(0.0, 0.0, 4.0), limit_m_s2=2.0))
     below = (0.0, 0.0, 0.9)
     # Test
