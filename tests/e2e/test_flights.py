@@ -197,3 +197,22 @@ def test_that_the_tlog_holds_both_directions_and_reads_with_pymavlink(fly_lockst
         assert counts.get(name, 0) > 0, name
     assert counts["SET_ATTITUDE_TARGET"] >= summary["samples"]
     assert json.loads((run_dir / "summary.json").read_text())["samples"] == summary["samples"]
+
+
+@pytest.mark.slow
+def test_that_a_mission_flown_in_another_process_gives_the_same_samples(fly_lockstep: FlyFn, write_mission: Callable[..., Path], tmp_path: Path) -> None:
+    # Fixture: no module-level state may leak between flights, so the CLI in a fresh
+    # process and this process (which has flown other missions) must agree to the byte.
+    import subprocess
+    import sys
+
+    path = write_mission({"route": {"waypoints": [[0, 0, 0.6], [0.4, 0.2, 0.9]]}, "trajectory": {"segment_time_s": 1.5},
+                          "hold_s": 0.3, "emulator": {"seed": 11}}, "cross")
+    # Test
+    _, here = fly_lockstep(path)
+    there = tmp_path / "there"
+    result = subprocess.run([sys.executable, "-m", "flight", "fly", str(path), "--speed", "max", "--run-dir", str(there)],
+                            check=False, capture_output=True, text=True, timeout=120)
+    # Assert
+    assert result.returncode == 0, result.stderr
+    assert (here / "samples.csv").read_bytes() == (there / "samples.csv").read_bytes()
