@@ -77,7 +77,18 @@ def build_parser() -> argparse.ArgumentParser:
     report_p = sub.add_parser("report", help="print Tables I and II of one or more run directories")
     report_p.add_argument("run_dirs", type=Path, nargs="+", metavar="RUN_DIR")
     report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+    for p in (fly_p, plan_p, report_p):
+        _add_rerun_options(p)
     return parser
+
+
+def _add_rerun_options(parser: argparse.ArgumentParser) -> None:
+    """``--viewer``, ``--rerun-connect URL``, ``--rerun-save FILE.rrd`` (see :mod:`flight.viewer`)."""
+    group = parser.add_argument_group("Rerun viewer (any combination)")
+    group.add_argument("--viewer", action="store_true", help="start a local Rerun viewer and stream to it")
+    group.add_argument("--rerun-connect", metavar="URL", default=None,
+                       help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    group.add_argument("--rerun-save", metavar="FILE.rrd", type=Path, default=None, help="write a Rerun recording file")
 
 
 def _point(text: str) -> tuple[float, float, float]:
@@ -199,7 +210,8 @@ def _fly(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        summary = fly(mission, options, on_tick=status, on_flight=flights.append, plan=plan)
+        summary = fly(mission, options, on_tick=status, on_flight=flights.append, plan=plan,
+                      sinks=_rerun_sinks(args, mission.name))
     except LinkTimeout as exc:
         status.close()
         print(f"flight: error: {connect_error_message(exc, args.connect or 'the bundled emulator')}", file=sys.stderr)
@@ -211,6 +223,14 @@ def _fly(args: argparse.Namespace) -> int:
     _print_run(summary)
     print(run_dir)
     return 0 if summary["completed"] else 1
+
+
+def _rerun_sinks(args: argparse.Namespace, name: str) -> list[Any]:
+    if args.viewer or args.rerun_connect or args.rerun_save:
+        from flight import viewer  # rerun loads only when asked for
+
+        return viewer.sinks_from_args(args, name)
+    return []
 
 
 def _print_run(summary: dict[str, Any]) -> None:
@@ -230,6 +250,10 @@ def _report(args: argparse.Namespace) -> int:
         except json.JSONDecodeError as exc:
             raise ConfigError(str(path), "", f"not valid JSON ({exc.msg})", "give a run directory written by 'flight fly'") from exc
         runs.append((summary.get("mission", run_dir.name), _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
+    if args.viewer or args.rerun_connect or args.rerun_save:
+        from flight import viewer
+
+        viewer.replay_from_args(args, args.run_dirs)
     if args.json:
         print(json.dumps([{"run_dir": str(d), "mission": s["mission"], "type": k,
                            "position_error": s["position_error"], "velocity_error": s["velocity_error"]}
@@ -267,6 +291,10 @@ def _plan(args: argparse.Namespace) -> int:
         raise ConfigError("--samples", "samples", f"needs at least 2, got {args.samples}", "give e.g. --samples 200")
     plan = make_flight_plan(mission, planner=args.planner)
     doc = plan.to_json(mission, args.samples)
+    if args.viewer or args.rerun_connect or args.rerun_save:
+        from flight import viewer
+
+        viewer.show_plan_from_args(args, mission, plan)
     if args.json:
         print(json.dumps(doc))
         return 0
