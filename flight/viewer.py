@@ -34,13 +34,14 @@ so the posed body shows the commanded tilt (the onboard attitude loop tracks
 it within a few tens of milliseconds).
 
 The live sink never logs on the control loop's thread: :meth:`RerunSink.sample`
-appends the row to a deque, and a worker thread sends what has gathered with
-``send_columns`` every ``period_s`` of wall time (0.1 s: a live view refreshed
-at 10 Hz, and in lockstep a batch covers however much flight time went by).
+appends the row to a deque, and every ``period_s`` of wall time (0.1 s: a live
+view refreshed at 10 Hz; in lockstep a batch covers however much flight time
+went by) it wakes a worker thread that sends what has gathered with
+``send_columns``, starting just after the tick, in the gap before the next pose.
 Between entities the worker sleeps briefly, which hands the interpreter lock
-back to the control loop whenever a pose is waiting.  The data do not depend
-on how the rows were batched, so a replay of the run directory
-(:func:`replay_run`) rebuilds the same recording.
+back to the control loop should a pose arrive.  The data do not depend on how
+the rows were batched, so a replay of the run directory (:func:`replay_run`)
+rebuilds the same recording.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ import subprocess
 import threading
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -66,9 +67,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 import yaml
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation  # type: ignore[import-untyped]
 
 from flight.errors import ConfigError
-from flight.frames import quaternion_from_euler
 from flight.offboard import FLAG_COASTING, FLAG_FAILSAFE, FLAG_SATURATED, SAMPLE_COLUMNS
 
 if TYPE_CHECKING:
@@ -83,6 +84,7 @@ __all__ = [
     "RerunSink",
     "RerunTargets",
     "ViewerProcess",
+    "body_quaternions_xyzw",
     "close_recording",
     "flight_blueprint",
     "open_recording",
@@ -412,10 +414,8 @@ class FlightRecorder:
         rec.send_columns("world/flown_path", indexes=index, columns=rr.Points3D.columns(positions=pos).partition(one_each))
         if pause_s:
             time.sleep(pause_s)
-        wxyz = np.array([quaternion_from_euler(r, p, y) for r, p, y in
-                         rows[:, [c["roll_cmd_rad"], c["pitch_cmd_rad"], c["yaw_rad"]]]])
         rec.send_columns("world/vehicle", indexes=index,
-                         columns=rr.Transform3D.columns(translation=pos, quaternion=wxyz[:, [1, 2, 3, 0]]))
+                         columns=rr.Transform3D.columns(translation=pos, quaternion=body_quaternions_xyzw(rows)))
 
     def _pose_rate(self, t: NDArray[np.float64], age: NDArray[np.float64]) -> NDArray[np.float64]:
         # A new pose shows as an age that did not grow with the clock.
@@ -442,6 +442,17 @@ class FlightRecorder:
                                columns=rr.TextLog.columns(text=texts, level=[_level(s) for s in texts]))
 
 
+def body_quaternions_xyzw(rows: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(N, 4)`` attitude of the drawn body, ``(x, y, z, w)`` as Rerun orders it.
+
+    ``R = Rz(yaw) Ry(pitch) Rx(roll)`` with the commanded roll and pitch and the
+    measured yaw: :func:`flight.frames.quaternion_from_euler`, for whole arrays
+    (a per-row Python loop would hold the interpreter lock for milliseconds).
+    """
+    angles = rows[:, [_COL["yaw_rad"], _COL["pitch_cmd_rad"], _COL["roll_cmd_rad"]]]
+    return np.asarray(Rotation.from_euler("ZYX", angles).as_quat(), dtype=float)
+
+
 def _level(text: str) -> str:
     lowered = text.lower()
     if "failsafe" in lowered or "lost" in lowered or "refused" in lowered or "rejected" in lowered:
@@ -456,22 +467,29 @@ class RerunSink:
     """A :class:`flight.sinks.FlightSink` streaming the flight into a recording.
 
     :meth:`sample` and :meth:`event` only append to deques (thread-safe, no
-    lock); a worker thread started by :meth:`start` sends every ``period_s``
-    of wall time, and :meth:`finish` sends the rest and, with ``close``, flushes
-    and disconnects the stream.
+    lock).  Once ``period_s`` of wall time has gone by, :meth:`sample` also
+    wakes the worker thread started by :meth:`start`; the worker waits
+    ``settle_s`` (the tick sends its command meanwhile), then sends what has
+    gathered, so a batch falls in the gap before the next pose.  :meth:`finish`
+    sends the rest and, with ``close``, flushes and disconnects the stream.
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, period_s: float = 0.1, pause_s: float = 0.0002,
-                 close: bool = False) -> None:
+    def __init__(self, rec: rr.RecordingStream, *, period_s: float = 0.1, settle_s: float = 0.0003,
+                 pause_s: float = 0.0001, close: bool = False,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
         self._rec = rec
         self._recorder = FlightRecorder(rec)
         self._period_s = period_s
+        self._settle_s = settle_s
         self._pause_s = pause_s
         self._close = close
+        self._wall_clock = wall_clock
+        self._next_send_wall = 0.0
         self._rows: collections.deque[tuple[float, ...]] = collections.deque()
         self._events: collections.deque[tuple[float, str]] = collections.deque()
         self._events_seen = 0
-        self._stop = threading.Event()
+        self._due = threading.Event()
+        self._stopping = False
         self._worker: threading.Thread | None = None
 
     @property
@@ -482,12 +500,17 @@ class RerunSink:
     def start(self, mission: Mission, plan: FlightPlan) -> None:
         """Log the scene and start the sending thread."""
         self._recorder.log_scene(plan_document(mission, plan))
+        self._next_send_wall = self._wall_clock() + self._period_s
         self._worker = threading.Thread(target=self._run, name="rerun-sink", daemon=True)
         self._worker.start()
 
     def sample(self, row: tuple[float, ...]) -> None:
-        """Queue one samples row (hot path: one append)."""
+        """Queue one samples row (hot path: an append and a clock read)."""
         self._rows.append(row)
+        now = self._wall_clock()
+        if now >= self._next_send_wall:
+            self._next_send_wall = now + self._period_s
+            self._due.set()
 
     def event(self, time_s: float, text: str) -> None:
         """Queue one event."""
@@ -496,7 +519,8 @@ class RerunSink:
 
     def finish(self, result: FlightResult) -> None:
         """Send what is left, plus the events added after the loop (link counters)."""
-        self._stop.set()
+        self._stopping = True
+        self._due.set()
         if self._worker is not None:
             self._worker.join()
         self._drain(pause_s=0.0)
@@ -505,7 +529,12 @@ class RerunSink:
             close_recording(self._rec)
 
     def _run(self) -> None:
-        while not self._stop.wait(self._period_s):
+        while True:
+            self._due.wait()
+            self._due.clear()
+            if self._stopping:
+                return
+            time.sleep(self._settle_s)
             self._drain(pause_s=self._pause_s)
 
     def _drain(self, *, pause_s: float) -> None:

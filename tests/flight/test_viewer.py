@@ -18,6 +18,7 @@ from rerun.chunk import RrdReader
 
 from flight.errors import ConfigError
 from flight.flightplan import make_flight_plan
+from flight.frames import quaternion_from_euler
 from flight.mission import load_mission
 from flight.offboard import FLAG_COASTING, SAMPLE_COLUMNS, FlightResult
 from flight.viewer import (
@@ -25,6 +26,7 @@ from flight.viewer import (
     FlightRecorder,
     RerunSink,
     RerunTargets,
+    body_quaternions_xyzw,
     close_recording,
     flight_blueprint,
     open_recording,
@@ -125,6 +127,20 @@ def test_that_the_vehicle_pose_is_the_estimate_with_commanded_tilt_and_measured_
     assert roll == pytest.approx(0.05, abs=1e-6)
     assert yaw == pytest.approx(0.2, abs=1e-6)
     assert translation[0] == pytest.approx(list(rows[0, [_COL["x_m"], _COL["y_m"], _COL["z_m"]]]))
+
+
+def test_that_the_drawn_attitude_is_frames_quaternion_from_euler() -> None:
+    # Fixture
+    rng = np.random.default_rng(6)
+    rows = np.zeros((50, len(SAMPLE_COLUMNS)))
+    for name, scale in (("roll_cmd_rad", 0.6), ("pitch_cmd_rad", 0.6), ("yaw_rad", 3.1)):
+        rows[:, _COL[name]] = rng.uniform(-scale, scale, len(rows))
+    # Test
+    xyzw = body_quaternions_xyzw(rows)
+    # Assert
+    for row, q in zip(rows, xyzw):
+        w, x, y, z = quaternion_from_euler(row[_COL["roll_cmd_rad"]], row[_COL["pitch_cmd_rad"]], row[_COL["yaw_rad"]])
+        assert np.allclose(q, [x, y, z, w], atol=1e-12) or np.allclose(q, [-x, -y, -z, -w], atol=1e-12)
 
 
 def test_that_the_sink_sends_every_row_and_event_including_those_added_after_the_loop(tmp_path: Path) -> None:
