@@ -1,6 +1,6 @@
 """Offboard loop benchmarks: lockstep speed and real-time pose-to-command latency.
 
-Run:  python benchmarks/bench_loop.py        (about a minute; not part of the tests)
+Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the tests)
 
 * Lockstep speed: simulated seconds per wall second flying hover and
   trajectory 2 against the emulator process at 200 Hz mocap/control and 1 kHz
@@ -11,6 +11,10 @@ Run:  python benchmarks/bench_loop.py        (about a minute; not part of the te
 * Latency: real-time mode at 200 Hz, time from the pose datagram's arrival to
   the command datagram's send, median and p99.  Reference, same run: the same
   measure for a bare echo that parses the pose and packs a command.
+* With Rerun attached: the same flights with :class:`flight.viewer.RerunSink`
+  recording to an .rrd file (what ``--rerun-save`` does; streaming to a viewer
+  costs the flight the same encoding work), and a 60 s hover recorded in lockstep.
+  Those rows pool three bare and three Rerun flights, alternated.
 """
 
 from __future__ import annotations
@@ -26,10 +30,12 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 ROOT = Path(__file__).resolve().parents[1]
+_PAIRS = 3
 sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
 from flight.runner import RunOptions, fly
+from flight.viewer import RerunSink, RerunTargets, flight_blueprint, open_recording
 
 
 def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
@@ -39,9 +45,20 @@ def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
     return dataclasses.replace(mission, emulator=dataclasses.replace(em, mocap=mocap, physics_rate_hz=1000.0))
 
 
-def lockstep_speed(name: str, rate_hz: float, out: Path) -> tuple[float, float, int]:
+def _rerun_sinks(rerun: bool, out: Path, label: str) -> list[RerunSink]:
+    if not rerun:
+        return []
+    rec = open_recording(label, RerunTargets(save_path=out / f"{label}.rrd"), flight_blueprint())
+    return [RerunSink(rec, close=True)]
+
+
+def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
+                   hold_s: float | None = None, tag: str = "") -> tuple[float, float, int]:
     mission = _mission_at(name, rate_hz)
-    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / f"{name}-{rate_hz:g}"))
+    if hold_s is not None:
+        mission = dataclasses.replace(mission, hold_s=hold_s)
+    label = f"{name}-{rate_hz:g}" + (f"-hold{hold_s:g}" if hold_s is not None else "") + ("-rerun" if rerun else "") + tag
+    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / label), sinks=_rerun_sinks(rerun, out, label))
     ticks = summary["samples"]
     return summary["duration_s"], summary["wall_time_s"], ticks
 
@@ -81,14 +98,16 @@ def raw_ping_pong(ticks: int) -> float:
     return elapsed / ticks
 
 
-def realtime_latency(out: Path) -> list[float]:
+def realtime_latency(out: Path, *, rerun: bool = False, tag: str = "") -> list[float]:
     mission = _mission_at("go2waypoint", 200.0)
     captured: list[list[float]] = []
 
     def keep(flight) -> None:  # type: ignore[no-untyped-def]
         captured.append(flight._result.latencies_s)
 
-    fly(mission, RunOptions(lockstep=False, speed=1.0, run_dir=out / "latency"), on_flight=keep)
+    label = ("latency-rerun" if rerun else "latency") + tag
+    fly(mission, RunOptions(lockstep=False, speed=1.0, run_dir=out / label), on_flight=keep,
+        sinks=_rerun_sinks(rerun, out, label))
     return captured[0]
 
 
@@ -127,14 +146,36 @@ def main() -> None:
         raw = raw_ping_pong(min(ticks, 5000))
         per_tick = wall_s / max(ticks, 1)
         print(f"{name:<14}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
+    # 60 s hovers, bare and with --rerun-save, alternated and summed (see the latency note below).
+    totals = {False: [0.0, 0.0, 0], True: [0.0, 0.0, 0]}
+    for k in range(_PAIRS):
+        for rerun in (False, True):
+            sim_s, wall_s, ticks = lockstep_speed("hover", 200.0, out, rerun=rerun, hold_s=55.0, tag=str(k))
+            total = totals[rerun]
+            total[0] += sim_s
+            total[1] += wall_s
+            total[2] += ticks
+    for rerun, (sim_s, wall_s, ticks) in totals.items():
+        raw = raw_ping_pong(min(int(ticks), 5000))
+        per_tick = wall_s / max(ticks, 1)
+        label = "hover60 x3" + (" rrd" if rerun else "")
+        print(f"{label:<14}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
     print()
     print("Real-time loop at 200 Hz: pose datagram in -> command datagram out")
-    ours = realtime_latency(out)
+    # Alternate bare and Rerun flights and pool them: on a shared 2-core machine one
+    # flight's p99 moves by more than the 10 % being measured.
+    ours, with_rerun = [], []
+    for k in range(_PAIRS):
+        ours += realtime_latency(out, tag=str(k))
+        with_rerun += realtime_latency(out, rerun=True, tag=str(k))
     raw = raw_latency(len(ours))
     print(f"{'':<10}{'median ms':>10}{'p99 ms':>9}{'samples':>9}")
     print(f"{'ours':<10}{statistics.median(ours) * 1e3:10.3f}{_pct(ours, 0.99) * 1e3:9.3f}{len(ours):9d}")
+    print(f"{'+ Rerun':<10}{statistics.median(with_rerun) * 1e3:10.3f}{_pct(with_rerun, 0.99) * 1e3:9.3f}{len(with_rerun):9d}")
     print(f"{'raw echo':<10}{statistics.median(raw) * 1e3:10.3f}{_pct(raw, 0.99) * 1e3:9.3f}{len(raw):9d}")
     print(f"ratio ours/raw (median): {statistics.median(ours) / statistics.median(raw):.2f}")
+    print(f"ratio with Rerun/without: median {statistics.median(with_rerun) / statistics.median(ours):.2f}, "
+          f"p99 {_pct(with_rerun, 0.99) / _pct(ours, 0.99):.2f}")
 
 
 if __name__ == "__main__":
