@@ -54,6 +54,7 @@ import logging
 import os
 import socket
 import subprocess
+import tempfile
 import threading
 import time
 import uuid
@@ -192,26 +193,28 @@ class ViewerProcess:
         port = _free_loopback_port()
         args = [str(exe), "--port", str(port), "--bind", "127.0.0.1", "--expect-data-soon",
                 "--memory-limit", "75%", *extra_args]
-        process = subprocess.Popen(args, env=viewer_environment(os.environ), stdin=subprocess.DEVNULL,
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-        viewer = cls(process, port)
-        deadline = time.monotonic() + ready_timeout_s
-        while time.monotonic() < deadline:
-            if process.poll() is not None:
-                err = process.stderr.read().decode(errors="replace").strip() if process.stderr else ""
-                raise ConfigError("--viewer", "", f"the viewer exited at start ({err.splitlines()[-1] if err else process.returncode})",
-                                  "run it by hand to see why, or use --rerun-save FILE.rrd")
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                    break
-            except OSError:
-                time.sleep(0.05)
-        else:
-            viewer.terminate()
-            raise ConfigError("--viewer", "", f"the viewer did not listen on port {port} within {ready_timeout_s:g} s",
-                              "use --rerun-save FILE.rrd and open it later")
-        if process.stderr is not None:
-            process.stderr.close()  # nobody reads it from here on; a full pipe must not block the viewer
+        # Its log goes to an unnamed file, not a pipe: a pipe nobody reads would
+        # block the viewer, and a closed one would break its writes.
+        with tempfile.TemporaryFile() as viewer_log:
+            process = subprocess.Popen(args, env=viewer_environment(os.environ), stdin=subprocess.DEVNULL,
+                                       stdout=subprocess.DEVNULL, stderr=viewer_log, start_new_session=True)
+            viewer = cls(process, port)
+            deadline = time.monotonic() + ready_timeout_s
+            while time.monotonic() < deadline:
+                if process.poll() is not None:
+                    viewer_log.seek(0)
+                    lines = viewer_log.read().decode(errors="replace").strip().splitlines()
+                    raise ConfigError("--viewer", "", f"the viewer exited at start ({lines[-1] if lines else process.returncode})",
+                                      "run it by hand to see why, or use --rerun-save FILE.rrd")
+                try:
+                    with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                        break
+                except OSError:
+                    time.sleep(0.05)
+            else:
+                viewer.terminate()
+                raise ConfigError("--viewer", "", f"the viewer did not listen on port {port} within {ready_timeout_s:g} s",
+                                  "use --rerun-save FILE.rrd and open it later")
         log.info("viewer pid %d on %s", process.pid, viewer.url)
         return viewer
 
