@@ -343,7 +343,7 @@ class FlightRecorder:
         self._last_age: float | None = None
 
     def log_scene(self, doc: Mapping[str, Any]) -> None:
-        """Static scene and series styles from a ``plan.json`` document (see :func:`plan_document`)."""
+        """The static world from a ``plan.json`` document (see :func:`plan_document`)."""
         rec = self._rec
         world = doc.get("world")
         bounds = world["bounds_m"] if world else doc.get("flight_volume_m")
@@ -365,6 +365,10 @@ class FlightRecorder:
         if samples:
             rec.log("world/trajectory", rr.LineStrips3D([np.asarray(samples["position"], dtype=float)],
                                                         colors=[_DESIRED], radii=[0.008]), static=True)
+
+    def log_styles(self) -> None:
+        """Static parts of a flight: series names and colours, the drawn body and its axes."""
+        rec = self._rec
         rec.log("world/flown_path", rr.Points3D.from_fields(colors=[_ACTUAL], radii=[0.015]), static=True)
         rec.log("world/vehicle", rr.TransformAxes3D(axis_length=0.3), static=True)
         arms = [np.array([[0.0, 0.0, 0.0], [c * _ARM_M, s * _ARM_M, 0.0]])
@@ -503,6 +507,7 @@ class RerunSink:
     def start(self, mission: Mission, plan: FlightPlan) -> None:
         """Log the scene and start the sending thread."""
         self._recorder.log_scene(plan_document(mission, plan))
+        self._recorder.log_styles()
         self._next_send_wall = self._wall_clock() + self._period_s
         self._worker = threading.Thread(target=self._run, name="rerun-sink", daemon=True)
         self._worker.start()
@@ -577,6 +582,7 @@ def replay_run(run_dir: Path, rec: rr.RecordingStream) -> int:
                           "give a run directory written by this version of 'flight fly'")
     recorder = FlightRecorder(rec)
     recorder.log_scene(doc)
+    recorder.log_styles()
     recorder.log_samples(rows.reshape(-1, len(SAMPLE_COLUMNS)))
     recorder.log_events([(float(e["t_s"]), str(e["event"])) for e in summary.get("events", [])])
     return len(rows)

@@ -25,7 +25,7 @@ TEMPORAL = [f"/{kind}/{axis}" for kind in ("position", "velocity") for axis in "
     "/link/pose_rate_hz", "/link/pose_age_s", "/link/flags", "/world/flown_path", "/world/vehicle",
 ]
 STATIC = ["/world/bounds", "/world/obstacles", "/world/path", "/world/waypoints", "/world/trajectory",
-          "/world/vehicle/body"]
+          "/world/vehicle/body"]  # the body last: a plan has none
 
 # A few seconds of flight through the window map: obstacles, a planned path, 200 Hz.
 SHORT_WINDOW_MISSION: dict[str, Any] = {
@@ -110,6 +110,7 @@ def test_that_flight_plan_records_the_world_path_waypoints_and_trajectory(tmp_pa
     # Assert
     assert status == 0
     recorded = _entities(out)
-    for entity in STATIC:
+    for entity in STATIC[:-1]:
         assert recorded[entity]["static"], entity
+    assert "/world/vehicle/body" not in recorded  # no flight, no vehicle
     assert not any(entry["rows"] for entry in recorded.values())
