@@ -57,6 +57,7 @@ import subprocess
 import tempfile
 import threading
 import time
+import urllib.parse
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -86,6 +87,7 @@ __all__ = [
     "RerunTargets",
     "ViewerProcess",
     "body_quaternions_xyzw",
+    "check_viewer_reachable",
     "close_recording",
     "flight_blueprint",
     "open_recording",
@@ -265,10 +267,34 @@ def open_recording(name: str, targets: RerunTargets, blueprint: rrb.Blueprint, *
     return rec
 
 
-def close_recording(rec: rr.RecordingStream) -> None:
-    """Flush what is buffered to every sink (bounded wait) and finish the file."""
-    rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+def close_recording(rec: rr.RecordingStream) -> bool:
+    """Flush what is buffered to every sink (bounded wait) and finish the file.
+
+    Returns ``False`` (and logs a warning) when a viewer did not take
+    everything in time; the run directory is written by then, so a viewer that
+    went away never fails a flight.
+    """
+    try:
+        rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+    except RuntimeError as exc:
+        log.warning("Rerun: %s; the recording may be incomplete in the viewer", exc)
+        rec.disconnect()
+        return False
     rec.disconnect()
+    return True
+
+
+def check_viewer_reachable(url: str, timeout_s: float = 2.0) -> None:
+    """Raise :class:`ConfigError` unless something accepts connections at ``url``'s host and port."""
+    parts = urllib.parse.urlsplit(url)
+    host = parts.hostname or "127.0.0.1"
+    port = parts.port or 9876
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ConfigError("--rerun-connect", "", f"nothing accepts connections at {host}:{port} ({exc.strerror or exc})",
+                          "start the viewer first (rerun), or use --viewer or --rerun-save") from exc
 
 
 # ----------------------------------------------------------------- layout
@@ -607,6 +633,8 @@ def targets_from_args(args: argparse.Namespace) -> RerunTargets:
     if url is not None and not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
         raise ConfigError("--rerun-connect", "", f"'{url}' is not a Rerun gRPC address",
                           "give e.g. rerun+http://127.0.0.1:9876/proxy")
+    if url is not None:
+        check_viewer_reachable(url)
     return RerunTargets(spawn_viewer=bool(args.viewer), connect_url=url, save_path=args.rerun_save)
 
 

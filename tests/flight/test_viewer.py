@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import socket
 import uuid
 from pathlib import Path
 
@@ -204,11 +205,15 @@ def test_that_the_spawned_viewer_runs_with_analytics_off_and_is_the_binary_itsel
     assert viewer_executable().parent.name == "rerun_cli"
 
 
-def test_that_a_connect_address_must_be_a_rerun_grpc_url() -> None:
-    # Fixture
-    args = argparse.Namespace(viewer=False, rerun_connect="127.0.0.1:9876", rerun_save=None)
-    # Test / Assert
-    with pytest.raises(ConfigError, match="rerun\\+http"):
+def test_that_a_connect_address_must_be_a_rerun_grpc_url_with_something_listening() -> None:
+    # Fixture: a loopback listener stands in for a viewer
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        port = listener.getsockname()[1]
+        args = argparse.Namespace(viewer=False, rerun_connect=f"127.0.0.1:{port}", rerun_save=None)
+        # Test / Assert
+        with pytest.raises(ConfigError, match="rerun\\+http"):
+            targets_from_args(args)
+        args.rerun_connect = f"rerun+http://127.0.0.1:{port}/proxy"
+        assert targets_from_args(args).enabled
+    with pytest.raises(ConfigError, match="nothing accepts connections"):
         targets_from_args(args)
-    args.rerun_connect = "rerun+http://127.0.0.1:9876/proxy"
-    assert targets_from_args(args).enabled
