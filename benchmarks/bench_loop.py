@@ -35,7 +35,14 @@ sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
 from flight.runner import RunOptions, fly
-from flight.viewer import RerunSink, RerunTargets, flight_blueprint, open_recording
+from flight.viewer import (
+    LOCKSTEP_PERIOD_S,
+    REALTIME_PERIOD_S,
+    RerunSink,
+    RerunTargets,
+    flight_blueprint,
+    open_recording,
+)
 
 
 def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
@@ -45,11 +52,12 @@ def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]
     return dataclasses.replace(mission, emulator=dataclasses.replace(em, mocap=mocap, physics_rate_hz=1000.0))
 
 
-def _rerun_sinks(rerun: bool, out: Path, label: str) -> list[RerunSink]:
+def _rerun_sinks(rerun: bool, out: Path, label: str, *, lockstep: bool) -> list[RerunSink]:
     if not rerun:
         return []
     rec = open_recording(label, RerunTargets(save_path=out / f"{label}.rrd"), flight_blueprint())
-    return [RerunSink(rec, close=True)]
+    # The send period `flight fly` picks for the mode.
+    return [RerunSink(rec, period_s=LOCKSTEP_PERIOD_S if lockstep else REALTIME_PERIOD_S, close=True)]
 
 
 def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
@@ -58,7 +66,7 @@ def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
     if hold_s is not None:
         mission = dataclasses.replace(mission, hold_s=hold_s)
     label = f"{name}-{rate_hz:g}" + (f"-hold{hold_s:g}" if hold_s is not None else "") + ("-rerun" if rerun else "") + tag
-    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / label), sinks=_rerun_sinks(rerun, out, label))
+    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / label), sinks=_rerun_sinks(rerun, out, label, lockstep=True))
     ticks = summary["samples"]
     return summary["duration_s"], summary["wall_time_s"], ticks
 
@@ -107,7 +115,7 @@ def realtime_latency(out: Path, *, rerun: bool = False, tag: str = "") -> list[f
 
     label = ("latency-rerun" if rerun else "latency") + tag
     fly(mission, RunOptions(lockstep=False, speed=1.0, run_dir=out / label), on_flight=keep,
-        sinks=_rerun_sinks(rerun, out, label))
+        sinks=_rerun_sinks(rerun, out, label, lockstep=False))
     return captured[0]
 
 

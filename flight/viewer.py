@@ -34,9 +34,9 @@ so the posed body shows the commanded tilt (the onboard attitude loop tracks
 it within a few tens of milliseconds).
 
 The live sink never logs on the control loop's thread: :meth:`RerunSink.sample`
-appends the row to a deque, and every ``period_s`` of wall time (0.1 s: a live
-view refreshed at 10 Hz; in lockstep a batch covers however much flight time
-went by) it wakes a worker thread that sends what has gathered with
+appends the row to a deque, and every ``period_s`` of wall time (0.1 s in real
+time: a live view refreshed at 10 Hz; 0.5 s in lockstep, where a batch covers
+however much flight time went by) it wakes a worker thread that sends what has gathered with
 ``send_columns``, starting just after the tick, in the gap before the next pose.
 Between entities the worker sleeps briefly, which hands the interpreter lock
 back to the control loop should a pose arrive.  The data do not depend on how
@@ -81,6 +81,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "APPLICATION_ID",
+    "LOCKSTEP_PERIOD_S",
+    "REALTIME_PERIOD_S",
     "TIMELINE",
     "FlightRecorder",
     "RerunSink",
@@ -108,6 +110,12 @@ APPLICATION_ID = "flight-stack"
 """Rerun application id of every recording this package makes."""
 TIMELINE = "vehicle_time"
 """The timeline of every sample and event: the flight clock, s (simulated time in lockstep)."""
+REALTIME_PERIOD_S = 0.1
+"""Wall time between two sends in a real-time flight: the live view refreshes at 10 Hz."""
+LOCKSTEP_PERIOD_S = 0.5
+"""Wall time between two sends in lockstep, where each send's fixed cost is paid out of the
+flight's speed (about 11 % at 0.1 s, 3 % at 0.5 s on a 60 s hover at 200 Hz, 2 cores); a
+flight twenty times faster than real time is not watched frame by frame anyway."""
 
 _COL = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
 _AXES = ("x", "y", "z")
@@ -507,7 +515,7 @@ class RerunSink:
     sends the rest and, with ``close``, flushes and disconnects the stream.
     """
 
-    def __init__(self, rec: rr.RecordingStream, *, period_s: float = 0.1, settle_s: float = 0.0003,
+    def __init__(self, rec: rr.RecordingStream, *, period_s: float = REALTIME_PERIOD_S, settle_s: float = 0.0003,
                  pause_s: float = 0.0001, close: bool = False,
                  wall_clock: Callable[[], float] = time.monotonic) -> None:
         self._rec = rec
@@ -644,7 +652,9 @@ def sinks_from_args(args: argparse.Namespace, name: str) -> list[RerunSink]:
     if not targets.enabled:
         return []
     viewer = ViewerProcess.start() if targets.spawn_viewer else None
-    return [RerunSink(open_recording(name, targets, flight_blueprint(), viewer=viewer), close=True)]
+    lockstep = args.speed == "max" or bool(getattr(args, "lockstep", False))
+    period_s = LOCKSTEP_PERIOD_S if lockstep else REALTIME_PERIOD_S
+    return [RerunSink(open_recording(name, targets, flight_blueprint(), viewer=viewer), period_s=period_s, close=True)]
 
 
 def show_plan_from_args(args: argparse.Namespace, mission: Mission, plan: FlightPlan) -> None:
