@@ -27,6 +27,7 @@ from flight.mission import Mission, check_flight_volume, load_mission, mission_f
 from flight.world import load_world
 from flight.offboard import OffboardFlight, Phase
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
+from flight.signing import load_signing_key
 from flight.vehicle import bundled_vehicle_names, load_vehicle
 
 __all__ = ["build_parser", "main"]
@@ -56,6 +57,23 @@ def build_parser() -> argparse.ArgumentParser:
     fly_p.add_argument("--run-dir", type=Path, default=None, help="output folder (default: a new one under logs/)")
     fly_p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                        help="how long to wait for the vehicle's first HEARTBEAT")
+    fly_p.add_argument("--autopilot", default="auto", choices=["auto", "px4", "ardupilot"],
+                       help="autopilot family; auto reads HEARTBEAT.autopilot (also the bundled emulator's flavour)")
+    fly_p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                       help="MAVLink 2 signing key (32 raw bytes, 64 hex digits, or a passphrase); unsigned packets are rejected")
+    fly_p.add_argument("--dry-run", action="store_true",
+                       help="connect, set up and run every preflight check, stream setpoints, then stop: no mode switch, no arming")
+    fly_p.add_argument("--pose-source", default="mocap", metavar="mocap|mocap:URL|autopilot",
+                       help="mocap: ATT_POS_MOCAP/ODOMETRY on the vehicle link; mocap:URL: from a mocap bridge on another port "
+                            "(e.g. mocap:udpin:0.0.0.0:14600); autopilot: the vehicle's LOCAL_POSITION_NED + ATTITUDE_QUATERNION")
+    fly_p.add_argument("--forward-mocap", action="store_true",
+                       help="forward mocap poses to the autopilot's estimator (PX4: ODOMETRY, vision; ArduPilot: VISION_POSITION_ESTIMATE)")
+    fly_p.add_argument("--ardupilot-thrust", default="thrust", choices=["thrust", "climb_rate"],
+                       help="ArduPilot: set GUID_OPTIONS bit 3 (thrust is thrust) or keep its climb-rate meaning and map to it")
+    fly_p.add_argument("--geofence-margin", type=float, default=0.5, metavar="M",
+                       help="geofence: the world's bounds (or the vehicle's flight volume) plus this margin")
+    fly_p.add_argument("--min-battery", type=float, default=20.0, metavar="PCT",
+                       help="preflight: lowest battery charge to arm with, where the vehicle reports one")
 
     plan_p = sub.add_parser(
         "plan", help="plan a mission (or a world from start to goal) without flying",
@@ -197,8 +215,19 @@ def _fly(args: argparse.Namespace) -> int:
         lockstep = bool(args.lockstep)
     plan = make_flight_plan(mission)
     run_dir = args.run_dir or new_run_dir(mission)
+    if args.pose_source not in ("mocap", "autopilot") and not args.pose_source.startswith("mocap:"):
+        raise ConfigError("--pose-source", "pose_source", f"unknown source '{args.pose_source}'",
+                          "use mocap, mocap:udpin:HOST:PORT or autopilot")
+    if args.forward_mocap and args.pose_source == "autopilot":
+        raise ConfigError("--forward-mocap", "forward_mocap", "there is no mocap to forward with --pose-source autopilot",
+                          "drop --forward-mocap or use a mocap pose source")
+    if args.signing_key is not None:
+        load_signing_key(args.signing_key)  # a bad key file is an input error, before anything starts
     options = RunOptions(connect=args.connect, lockstep=lockstep, speed=speed, run_dir=run_dir,
-                         connect_timeout_s=args.connect_timeout)
+                         connect_timeout_s=args.connect_timeout, autopilot=args.autopilot,
+                         signing_key=args.signing_key, dry_run=args.dry_run, pose_source=args.pose_source,
+                         forward_mocap=args.forward_mocap, ardupilot_thrust=args.ardupilot_thrust,
+                         geofence_margin_m=args.geofence_margin, min_battery_pct=args.min_battery)
     status = _Status(plan.trajectory.duration_s)
     flights: list[OffboardFlight] = []
 
@@ -222,7 +251,7 @@ def _fly(args: argparse.Namespace) -> int:
     status.close()
     _print_run(summary)
     print(run_dir)
-    return 0 if summary["completed"] else 1
+    return 0 if summary["completed"] or summary["outcome"] == "DRY_RUN" else 1
 
 
 def _rerun_sinks(args: argparse.Namespace, name: str) -> list[Any]:

@@ -14,6 +14,8 @@ which pymavlink's ``mavlogdump.py`` reads.
 
 from __future__ import annotations
 
+import math
+import select
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,11 +27,14 @@ from flight.errors import LinkTimeout
 from flight.frames import (
     Quaternion,
     Vector3,
+    enu_to_ned,
+    euler_from_quaternion,
     ned_to_enu,
     quaternion_enu_flu_to_ned_frd,
     quaternion_from_euler,
     quaternion_ned_frd_to_enu_flu,
 )
+from flight.signing import configure_signing
 from flight.transport import Transport
 
 __all__ = [
@@ -42,6 +47,7 @@ __all__ = [
     "LocalPosition",
     "MavlinkLink",
     "MocapPose",
+    "ParamValue",
     "StatusText",
     "SysStatus",
     "TickRequest",
@@ -49,10 +55,18 @@ __all__ = [
     "split_frames",
     "MAV_CMD_COMPONENT_ARM_DISARM",
     "MAV_CMD_DO_SET_MODE",
+    "MAV_CMD_SET_MESSAGE_INTERVAL",
+    "MAV_CMD_REQUEST_MESSAGE",
 ]
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+_MAV_PARAM_TYPE_REAL32 = 9
+_MAV_FRAME_LOCAL_NED, _MAV_FRAME_BODY_FRD, _MAV_FRAME_LOCAL_FRD = 1, 12, 20
+_MAV_ESTIMATOR_TYPE_VISION, _MAV_ESTIMATOR_TYPE_AUTOPILOT = 2, 8
+_NAN_COVARIANCE = [math.nan] + [0.0] * 20  # "unknown" (NaN first), as the spec says
 _TYPE_MASK_ATTITUDE_THRUST = 7  # ignore body roll, pitch and yaw rates
 _MAV_TYPE_ONBOARD_CONTROLLER = 18
 _MAV_AUTOPILOT_INVALID = 8
@@ -125,11 +139,38 @@ class LandedState:
 
 @dataclass(frozen=True, slots=True)
 class SysStatus:
-    """SYS_STATUS health and battery (voltage in V, remaining in %, -1 if unknown)."""
+    """SYS_STATUS health and battery (voltage in V, remaining in %, -1 if unknown).
+
+    ``sensors_present`` and ``sensors_health`` are MAV_SYS_STATUS_SENSOR
+    bitmasks; bit 28 (268435456, PREARM_CHECK) healthy means "armable".
+    """
 
     sensors_health: int
     battery_voltage_v: float
     battery_remaining_pct: int
+    sensors_present: int = 0
+
+    @property
+    def reports_prearm(self) -> bool:
+        """The autopilot reports its pre-arm checks (PX4 and ArduPilot do)."""
+        return bool(self.sensors_present & _PREARM_CHECK)
+
+    @property
+    def armable(self) -> bool:
+        """Pre-arm checks pass (True too if the autopilot does not report them)."""
+        return not self.reports_prearm or bool(self.sensors_health & _PREARM_CHECK)
+
+
+_PREARM_CHECK = 268435456
+
+
+@dataclass(frozen=True, slots=True)
+class ParamValue:
+    """PARAM_VALUE: one parameter of the autopilot (``value`` as the float on the wire)."""
+
+    name: str
+    value: float
+    param_type: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +198,8 @@ class StatusText:
     text: str
 
 
-Event = Heartbeat | MocapPose | CommandAck | TickRequest | LandedState | SysStatus | LocalPosition | AttitudeReport | StatusText
+Event = (Heartbeat | MocapPose | CommandAck | TickRequest | LandedState | SysStatus | LocalPosition | AttitudeReport
+         | StatusText | ParamValue)
 
 
 @dataclass(slots=True)
@@ -169,6 +211,9 @@ class LinkStats:
     packets_sent: int = 0
     bad_packets: int = 0
     foreign_packets: int = 0
+    unsigned_rejected: int = 0
+    bad_signatures: int = 0
+    pose_datagrams: int = 0
 
 
 class TlogWriter:
@@ -241,6 +286,12 @@ class MavlinkLink:
         Our own ids (191 = MAV_COMP_ID_ONBOARD_COMPUTER).
     tlog:
         Optional recorder of every packet in and out.
+    signing_key:
+        MAVLink 2 signing key (32 bytes): sign everything we send and reject
+        (and count) every unsigned or wrongly signed packet we receive.
+    pose_transport:
+        A second transport on which only poses are read (a mocap bridge's
+        port): ATT_POS_MOCAP or ODOMETRY from any system id.
     """
 
     def __init__(
@@ -250,10 +301,17 @@ class MavlinkLink:
         system_id: int = 1,
         component_id: int = 191,
         tlog: TlogWriter | None = None,
+        signing_key: bytes | None = None,
+        pose_transport: Transport | None = None,
     ) -> None:
         self._transport = transport
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        self._signing = signing_key is not None
+        if signing_key is not None:
+            configure_signing(self._mav, signing_key)
+        self._pose_transport = pose_transport
+        self._pose_mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._tlog = tlog
         self._outbox: list[bytes] = []
         self.stats = LinkStats()
@@ -269,7 +327,12 @@ class MavlinkLink:
         LinkTimeout
             No datagram arrived in time.
         """
+        if self._pose_transport is not None:
+            return self._poll_two(timeout_s)
         data = self._transport.receive(timeout_s)
+        return self._decode_datagram(data)
+
+    def _decode_datagram(self, data: bytes) -> list[Event]:
         stats = self.stats
         stats.datagrams_received += 1
         frames, garbage = split_frames(data)
@@ -280,12 +343,81 @@ class MavlinkLink:
             try:
                 msg = decode(frame)
             except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
+                if self._signing and self._count_signing_rejects():
+                    continue
                 stats.bad_packets += 1
                 continue
             event = self._translate(msg)
             if event is not None:
                 events.append(event)
         return events
+
+    def _count_signing_rejects(self) -> bool:
+        signing = self._mav.signing
+        # pymavlink counts a wrong signature in both badsig_count and reject_count.
+        bad = signing.badsig_count
+        unsigned = signing.reject_count - bad
+        new = unsigned + bad - self.stats.unsigned_rejected - self.stats.bad_signatures
+        self.stats.unsigned_rejected, self.stats.bad_signatures = unsigned, bad
+        return new > 0
+
+    def _poll_two(self, timeout_s: float) -> list[Event]:
+        pose_transport = self._pose_transport
+        assert pose_transport is not None
+        fds = [self._transport, pose_transport]
+        ready, _, _ = select.select(fds, [], [], max(timeout_s, 0.0))  # type: ignore[arg-type]
+        if not ready:
+            raise LinkTimeout(f"no datagram within {timeout_s:.3f} s")
+        events: list[Event] = []
+        # Poses first: in lockstep the emulator sends the pose before the tick
+        # that follows it, so the pose is already queued when the tick is read.
+        while True:
+            try:
+                data = pose_transport.receive(0.0)
+            except LinkTimeout:
+                break
+            self.stats.pose_datagrams += 1
+            events.extend(self._decode_poses(data))
+        if self._transport in ready:
+            try:
+                events.extend(self._decode_datagram(self._transport.receive(0.0)))
+            except LinkTimeout:
+                pass
+        return events
+
+    def _decode_poses(self, data: bytes) -> list[Event]:
+        frames, garbage = split_frames(data)
+        self.stats.bad_packets += garbage
+        events: list[Event] = []
+        for frame in frames:
+            try:
+                msg = self._pose_mav.decode(frame)
+            except Exception:  # noqa: BLE001 - bad CRC or length from the bridge
+                self.stats.bad_packets += 1
+                continue
+            if msg.get_msgId() in (138, 331):
+                if self._tlog is not None:
+                    self._tlog.write(bytes(msg.get_msgbuf()))
+                event = self._pose(msg)
+                if event is not None:
+                    events.append(event)
+        return events
+
+    @staticmethod
+    def _pose(m: object) -> MocapPose | None:
+        if m.get_msgId() == 138:  # type: ignore[attr-defined]  # ATT_POS_MOCAP
+            return MocapPose(
+                m.time_usec * 1e-6,  # type: ignore[attr-defined]
+                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
+                quaternion_ned_frd_to_enu_flu(tuple(m.q)),  # type: ignore[attr-defined]
+            )
+        # ODOMETRY from a mocap or vision system, in a NED-aligned local frame with an FRD body.
+        if m.frame_id not in (_MAV_FRAME_LOCAL_NED, _MAV_FRAME_LOCAL_FRD) or m.estimator_type == _MAV_ESTIMATOR_TYPE_AUTOPILOT:  # type: ignore[attr-defined]
+            return None
+        q = tuple(m.q)  # type: ignore[attr-defined]
+        if not all(math.isfinite(c) for c in q) or not any(q):
+            return None
+        return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined, arg-type]
 
     def _translate(self, msg: object) -> Event | None:
         stats = self.stats
@@ -301,12 +433,8 @@ class MavlinkLink:
             stats.foreign_packets += 1
             return None
         m = msg  # pymavlink attribute access below; kept in this one function
-        if msg_id == 138:  # ATT_POS_MOCAP
-            return MocapPose(
-                m.time_usec * 1e-6,  # type: ignore[attr-defined]
-                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
-                quaternion_ned_frd_to_enu_flu(tuple(m.q)),  # type: ignore[attr-defined]
-            )
+        if msg_id == 138 or msg_id == 331:  # ATT_POS_MOCAP, ODOMETRY
+            return self._pose(m)
         if msg_id == 111:  # TIMESYNC
             if m.tc1 == 0:  # type: ignore[attr-defined]
                 return TickRequest(int(m.ts1))  # type: ignore[attr-defined]
@@ -331,7 +459,8 @@ class MavlinkLink:
         if msg_id == 245:  # EXTENDED_SYS_STATE
             return LandedState(m.landed_state)  # type: ignore[attr-defined]
         if msg_id == 1:  # SYS_STATUS
-            return SysStatus(m.onboard_control_sensors_health, m.voltage_battery / 1000.0, m.battery_remaining)  # type: ignore[attr-defined]
+            return SysStatus(m.onboard_control_sensors_health, m.voltage_battery / 1000.0, m.battery_remaining,  # type: ignore[attr-defined]
+                             m.onboard_control_sensors_present)  # type: ignore[attr-defined]
         if msg_id == 32:  # LOCAL_POSITION_NED
             return LocalPosition(
                 m.time_boot_ms * 1e-3,  # type: ignore[attr-defined]
@@ -343,6 +472,8 @@ class MavlinkLink:
             return AttitudeReport(m.time_boot_ms * 1e-3, quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined]
         if msg_id == 253:  # STATUSTEXT
             return StatusText(m.severity, str(m.text))  # type: ignore[attr-defined]
+        if msg_id == 22:  # PARAM_VALUE
+            return ParamValue(str(m.param_id), float(m.param_value), int(m.param_type))  # type: ignore[attr-defined]
         return None
 
     # --------------------------------------------------------------------- send
@@ -391,13 +522,50 @@ class MavlinkLink:
             self._mav.command_long_encode(self.target_system, self.target_component, command, confirmation, *p)
         )
 
+    def queue_set_message_interval(self, msg_id: int, rate_hz: float, confirmation: int = 0) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: ask for message ``msg_id`` at ``rate_hz`` (0 stops it)."""
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        self.queue_command(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us), confirmation)
+
+    def queue_param_read(self, name: str) -> None:
+        """PARAM_REQUEST_READ by name (the answer is a PARAM_VALUE)."""
+        self._queue(self._mav.param_request_read_encode(self.target_system, self.target_component, name.encode(), -1))
+
+    def queue_param_set(self, name: str, value: float, param_type: int = _MAV_PARAM_TYPE_REAL32) -> None:
+        """PARAM_SET; the autopilot answers with the PARAM_VALUE it now holds.
+
+        Integers travel as the float of their value (ArduPilot's encoding).
+        """
+        self._queue(self._mav.param_set_encode(self.target_system, self.target_component, name.encode(), float(value), param_type))
+
+    def queue_vision_odometry(self, time_s: float, position_m: Vector3, attitude: Quaternion) -> None:
+        """A mocap pose (ENU/FLU) forwarded as ODOMETRY, LOCAL_NED/BODY_FRD, estimator VISION.
+
+        PX4's EKF2 fuses ODOMETRY with estimator types 0-3 as external vision;
+        it does not fuse ATT_POS_MOCAP (or ODOMETRY of type MOCAP).
+        """
+        x, y, z = enu_to_ned(position_m)
+        nan = math.nan
+        self._queue(self._mav.odometry_encode(
+            int(time_s * 1e6), _MAV_FRAME_LOCAL_NED, _MAV_FRAME_BODY_FRD, x, y, z,
+            quaternion_enu_flu_to_ned_frd(attitude), nan, nan, nan, nan, nan, nan,
+            _NAN_COVARIANCE, _NAN_COVARIANCE, 0, _MAV_ESTIMATOR_TYPE_VISION, 0))
+
+    def queue_vision_position_estimate(self, time_s: float, position_m: Vector3, attitude: Quaternion) -> None:
+        """A mocap pose (ENU/FLU) forwarded as VISION_POSITION_ESTIMATE (NED metres, FRD Euler angles)."""
+        x, y, z = enu_to_ned(position_m)
+        roll, pitch, yaw = euler_from_quaternion(quaternion_enu_flu_to_ned_frd(attitude))
+        self._queue(self._mav.vision_position_estimate_encode(int(time_s * 1e6), x, y, z, roll, pitch, yaw))
+
     def queue_tick_reply(self, time_ns: int) -> None:
         """Answer a TIMESYNC request (our clock is the vehicle's in lockstep)."""
         self._queue(self._mav.timesync_encode(time_ns, time_ns))
 
     def close(self) -> None:
-        """Close the transport."""
+        """Close the transport (and the pose transport)."""
         self._transport.close()
+        if self._pose_transport is not None:
+            self._pose_transport.close()
 
 
 def wait_for(link: MavlinkLink, timeout_s: float) -> list[Event]:

@@ -19,14 +19,31 @@ tick (and a missing one still ticks after 1.5 periods, so the watchdogs run);
 in lockstep each TIMESYNC request of the emulator is the tick, stamped with
 simulated time.  Either way every tick sends exactly one SET_ATTITUDE_TARGET.
 
+PREFLIGHT also sets the vehicle up before any check: it asks for the
+telemetry it needs (MAV_CMD_SET_MESSAGE_INTERVAL), reads the hover thrust
+parameter of the autopilot profile (:mod:`flight.autopilots`), and on
+ArduPilot sets and verifies ``GUID_OPTIONS`` through the parameter protocol.
+Every command and parameter request is retried (``command_timeout_s``,
+``command_retries``) and its answer logged in words.  The checks then need:
+the autopilot identified; the pose fresh, at no less than half the expected
+rate, without jumps, inside the flight volume; the trajectory inside the
+geofence; the battery above ``min_battery_pct`` where reported; and the
+autopilot's pre-arm checks passing (waited for up to ``armable_timeout_s``,
+with a countdown).  A dry run stops after STREAM and says what it would do.
+
 Failsafes: a pose older than ``pose_timeout_s`` (the estimator coasts until
-then) switches the autopilot to AUTO.LAND and stops closing the loop; a
-silent autopilot (no HEARTBEAT for ``link_timeout_s``) ends the flight with
-``LINK_LOST``; an interrupt (Ctrl-C, SIGTERM) lands from where the vehicle is.
+then) switches the autopilot to its land mode (PX4 AUTO.LAND, ArduPilot LAND)
+and stops closing the loop; leaving the geofence lands from where the vehicle
+is; a silent autopilot (no HEARTBEAT for ``link_timeout_s``) is ``LINK_LOST``
+(the flight waits ``link_lost_wait_s`` for the link to return, then asks an
+armed vehicle to land); an interrupt (Ctrl-C, SIGTERM) lands from where the
+vehicle is.  Each event is logged with its time.
 """
 
 from __future__ import annotations
 
+import collections
+import dataclasses
 import enum
 import logging
 import math
@@ -36,30 +53,40 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight.autopilots import MESSAGE_NAMES, AutopilotProfile, climb_rate_thrust, resolve_profile
 from flight.control import AttitudeCommand, PDController
-from flight.errors import CommandRejected, LinkTimeout
+from flight.errors import CommandRejected, ConfigError, LinkTimeout
 from flight.estimation import EstimatedState, PoseEstimator
+from flight.frames import Quaternion
 from flight.link import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    AttitudeReport,
     CommandAck,
     Heartbeat,
     LandedState,
+    LocalPosition,
     MavlinkLink,
     MocapPose,
+    ParamValue,
+    StatusText,
+    SysStatus,
     TickRequest,
 )
 from flight.sinks import FlightSink
 from flight.trajectory import Setpoint, Trajectory, quintic
 from flight.vehicle import VehicleProfile
 
-__all__ = ["FlightConfig", "FlightResult", "OffboardFlight", "Outcome", "Phase", "SAMPLE_COLUMNS"]
+__all__ = ["FlightConfig", "FlightResult", "OffboardFlight", "Outcome", "Phase", "SAMPLE_COLUMNS", "SafetyOptions"]
 
 log = logging.getLogger(__name__)
 
-_PX4_OFFBOARD = (1.0, 6.0, 0.0)  # base_mode CUSTOM_MODE_ENABLED, main mode 6
-_PX4_AUTO_LAND = (1.0, 4.0, 6.0)
-_COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM"}
+_COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
+                  MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
+_GUID_OPTIONS_THRUST = 8
+_MAV_PARAM_TYPE_INT32 = 6
+_ARDUPILOT_SPEED_UP_CM_S, _ARDUPILOT_SPEED_DN_CM_S = 250.0, 150.0  # WPNAV_SPEED_UP/DN defaults
 
 
 class Phase(enum.IntEnum):
@@ -77,6 +104,7 @@ class Phase(enum.IntEnum):
     DISARM = 9
     FAILSAFE_LAND = 10
     DONE = 11
+    LINK_LOST = 12
 
 
 class Outcome(enum.Enum):
@@ -88,6 +116,9 @@ class Outcome(enum.Enum):
     LINK_LOST = "link lost: the autopilot stopped answering"
     REJECTED = "a command was refused by the vehicle; nothing flew"
     ABORTED_BEFORE_ARMING = "stopped before arming; nothing flew"
+    PREFLIGHT_FAILED = "a preflight check failed; nothing armed"
+    GEOFENCE = "geofence breach: landed from where the vehicle was and disarmed"
+    DRY_RUN = "dry run: every check passed; nothing armed"
 
     @property
     def completed(self) -> bool:
@@ -113,6 +144,16 @@ class FlightConfig:
     landed_confirm_s: float = 0.3
     expected_pose_rate_hz: float = 100.0
     wall_silence_timeout_s: float = 5.0
+    geofence_margin_m: float = 0.5
+    min_battery_pct: float = 20.0
+    armable_timeout_s: float = 60.0
+    max_pose_jump_m: float = 0.2
+    min_pose_rate_fraction: float = 0.5
+    forward_rate_hz: float = 50.0
+    link_lost_wait_s: float = 10.0
+    climb_gain_1_s: float = 1.5
+    status_rate_hz: float = 2.0
+    land_timeout_s: float = 10.0
 
 
 SAMPLE_COLUMNS = (
@@ -157,6 +198,54 @@ class _Pending:
     result: int | None = None
 
 
+@dataclass(slots=True)
+class _Step:
+    """One setup request of PREFLIGHT: a command (answered by COMMAND_ACK) or a parameter (PARAM_VALUE)."""
+
+    label: str
+    on_done: Callable[[CommandAck | ParamValue | None], str | None]
+    command: int = 0
+    params: tuple[float, ...] = ()
+    param: str = ""
+    set_value: float | None = None
+    param_type: int = 9
+    sent_at: float = -math.inf
+    attempts: int = 0
+    answer: CommandAck | ParamValue | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyOptions:
+    """How to treat the vehicle: autopilot family, pose source, fence, dry run.
+
+    Attributes
+    ----------
+    autopilot:
+        ``auto`` (from HEARTBEAT.autopilot), ``px4`` or ``ardupilot``.
+    pose_source:
+        ``mocap`` (ATT_POS_MOCAP/ODOMETRY on the link or the pose port) or
+        ``autopilot`` (LOCAL_POSITION_NED + ATTITUDE_QUATERNION of the vehicle).
+    forward_mocap:
+        Forward each mocap pose to the autopilot's estimator (PX4 ODOMETRY
+        with estimator VISION; ArduPilot VISION_POSITION_ESTIMATE).
+    dry_run:
+        Do everything except switching mode and arming; say what would happen.
+    geofence_m:
+        ``(x0, x1, y0, y1, z0, z1)`` ENU bounds the fence is built from (the
+        world's bounds or the vehicle's flight volume); ``None`` disables it.
+    ardupilot_thrust:
+        ``thrust`` (set GUID_OPTIONS bit 3) or ``climb_rate`` (keep
+        ArduPilot's default meaning and map to it).
+    """
+
+    autopilot: str = "auto"
+    pose_source: str = "mocap"
+    forward_mocap: bool = False
+    dry_run: bool = False
+    geofence_m: tuple[float, float, float, float, float, float] | None = None
+    ardupilot_thrust: str = "thrust"
+
+
 class OffboardFlight:
     """Flies one trajectory over one link (mutable; one instance per flight).
 
@@ -195,6 +284,7 @@ class OffboardFlight:
         clock: Callable[[], float] = time.monotonic,
         on_tick: Callable[[Phase, float, float, float], None] | None = None,
         sinks: Sequence[FlightSink] = (),
+        safety: SafetyOptions = SafetyOptions(),
     ) -> None:
         self._link = link
         self._trajectory = trajectory
@@ -227,6 +317,35 @@ class OffboardFlight:
         self._coasting = False
         self._last_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.interrupt_requested = False
+        self._safety = safety
+        self._profile: AutopilotProfile | None = None
+        self._steps: collections.deque[_Step] = collections.deque()
+        self._params: dict[str, float] = {}
+        self._sys_status: SysStatus | None = None
+        self._last_text = ""
+        self._from_autopilot = safety.pose_source == "autopilot"
+        self._autopilot_attitude: Quaternion | None = None
+        self._preflight_first_s: float | None = None
+        self._preflight_last_s = 0.0
+        self._preflight_count = 0
+        self._preflight_prev: tuple[float, float, float] | None = None
+        self._max_jump_m = 0.0
+        self._checks_passed = False
+        self._armable_since: float | None = None
+        self._next_countdown_s = 0.0
+        self._forward_next_s = -math.inf
+        self._forward_period_s = 1.0 / config.forward_rate_hz
+        self._climb_rate = False
+        self._speed_up_m_s = _ARDUPILOT_SPEED_UP_CM_S / 100.0
+        self._speed_dn_m_s = _ARDUPILOT_SPEED_DN_CM_S / 100.0
+        fence = safety.geofence_m
+        if fence is not None:
+            m = config.geofence_margin_m
+            fence = (fence[0] - m, fence[1] + m, fence[2] - m, fence[3] + m, fence[4] - m, fence[5] + m)
+        self._fence = fence
+        self._last_custom_mode: int | None = None
+        self._failsafe_outcome = Outcome.POSE_LOST
+        self._link_gap = False
 
     # ---------------------------------------------------------------- helpers
     def _event(self, text: str) -> None:
@@ -292,7 +411,10 @@ class OffboardFlight:
                 if events is None:
                     silent_s = wall - last_datagram_wall
                     if self.phase is Phase.CONNECT and silent_s > cfg.connect_timeout_s:
-                        raise LinkTimeout(f"no MAVLink heartbeat within {cfg.connect_timeout_s:g} s") from None
+                        rejected = link.stats.unsigned_rejected + link.stats.bad_signatures
+                        hint = (f" ({rejected} packets rejected for missing or wrong signatures: does the vehicle sign "
+                                "with the same key?)") if rejected else ""
+                        raise LinkTimeout(f"no MAVLink heartbeat within {cfg.connect_timeout_s:g} s{hint}") from None
                     if self._lockstep:
                         if silent_s > cfg.wall_silence_timeout_s and self.phase is not Phase.CONNECT:
                             self._now += silent_s
@@ -323,6 +445,10 @@ class OffboardFlight:
                         now = tick_ns * 1e-9
                 else:
                     now = self._clock()
+                if tick_ns is not None and now - self._now > cfg.link_timeout_s and self.phase is not Phase.CONNECT:
+                    # Nothing came for longer than the link timeout (in simulated time):
+                    # the link was out even if this very datagram carries a HEARTBEAT.
+                    self._link_gap = True
                 pose_arrived = self._absorb(events, now)
                 if self._lockstep:
                     if tick_ns is not None:
@@ -346,21 +472,65 @@ class OffboardFlight:
         pose_arrived = False
         for ev in events:
             if isinstance(ev, MocapPose):
-                self._estimator.update(ev.capture_time_s, now, ev.position_m, ev.attitude)
-                self._poses += 1
+                if self._from_autopilot:
+                    continue
+                self._pose(ev.capture_time_s, now, ev.position_m, ev.attitude)
                 pose_arrived = True
+                if self._safety.forward_mocap and now >= self._forward_next_s and self._profile is not None:
+                    self._forward_next_s = now + self._forward_period_s
+                    if self._profile.forward_message == "ODOMETRY":
+                        self._link.queue_vision_odometry(ev.capture_time_s, ev.position_m, ev.attitude)
+                    else:
+                        self._link.queue_vision_position_estimate(ev.capture_time_s, ev.position_m, ev.attitude)
+            elif isinstance(ev, LocalPosition):
+                if self._from_autopilot and self._autopilot_attitude is not None:
+                    self._pose(ev.time_s, now, ev.position_m, self._autopilot_attitude)
+                    pose_arrived = True
+            elif isinstance(ev, AttitudeReport):
+                self._autopilot_attitude = ev.attitude
             elif isinstance(ev, Heartbeat):
                 if self._last_heartbeat is not None and self._last_heartbeat.armed != ev.armed:
                     self._now = max(self._now, now)
                     self._event("vehicle reports " + ("armed" if ev.armed else "disarmed"))
+                if ev.custom_mode != self._last_custom_mode and self._last_custom_mode is not None:
+                    self._now = max(self._now, now)
+                    self._event(f"vehicle mode now custom_mode {ev.custom_mode}")
+                self._last_custom_mode = ev.custom_mode
                 self._last_heartbeat = ev
                 self._last_heartbeat_s = now
             elif isinstance(ev, CommandAck):
-                if self._pending is not None and ev.command == self._pending.command:
+                step = self._steps[0] if self._steps else None
+                if step is not None and not step.param and step.attempts and ev.command == step.command:
+                    step.answer = ev
+                elif self._pending is not None and ev.command == self._pending.command:
                     self._pending.result = ev.result
             elif isinstance(ev, LandedState):
                 self._landed_state = ev.state
+            elif isinstance(ev, SysStatus):
+                self._sys_status = ev
+            elif isinstance(ev, ParamValue):
+                self._params[ev.name] = ev.value
+                step = self._steps[0] if self._steps else None
+                if step is not None and step.param == ev.name and step.attempts:
+                    step.answer = ev
+            elif isinstance(ev, StatusText):
+                self._now = max(self._now, now)
+                self._last_text = ev.text
+                self._event(f"vehicle says: {ev.text}")
         return pose_arrived
+
+    def _pose(self, capture_s: float, now: float, position_m: tuple[float, float, float], attitude: Quaternion) -> None:
+        self._estimator.update(capture_s, now, position_m, attitude)
+        self._poses += 1
+        if self.phase is Phase.PREFLIGHT:
+            if self._preflight_first_s is None:
+                self._preflight_first_s = now
+            self._preflight_last_s = now
+            self._preflight_count += 1
+            prev = self._preflight_prev
+            if prev is not None:
+                self._max_jump_m = max(self._max_jump_m, math.dist(prev, position_m))
+            self._preflight_prev = position_m
 
     # ------------------------------------------------------------------ tick
     def _tick(self, now: float, pose_arrived: bool) -> None:
@@ -369,8 +539,18 @@ class OffboardFlight:
         if now >= self._next_heartbeat_s:
             link.queue_heartbeat()
             self._next_heartbeat_s = now + 1.0
-        if self.phase is not Phase.CONNECT and now - self._last_heartbeat_s > cfg.link_timeout_s:
-            self._finish(Outcome.LINK_LOST, f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s")
+        if self.phase is Phase.LINK_LOST:
+            self._link_lost(now)
+            return
+        gap, self._link_gap = self._link_gap, False
+        if self.phase is not Phase.CONNECT and (gap or now - self._last_heartbeat_s > cfg.link_timeout_s):
+            if self.phase in (Phase.CONNECT, Phase.PREFLIGHT, Phase.STREAM, Phase.OFFBOARD):
+                self._finish(Outcome.LINK_LOST, f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s (before arming)")
+                return
+            self._event(f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s; link lost, waiting up to "
+                        f"{cfg.link_lost_wait_s:g} s for it to return")
+            self._enter(Phase.LINK_LOST)
+            self._pending = None
             return
         if self.interrupt_requested:
             self.interrupt_requested = False
@@ -379,6 +559,29 @@ class OffboardFlight:
         if self.phase is Phase.DONE:
             return
         self._control(now, pose_arrived)
+
+    def _link_lost(self, now: float) -> None:
+        # Setpoints stop: the autopilot's own setpoint-loss failsafe owns the
+        # vehicle now (PX4 lands; ArduPilot levels and holds, so a returning
+        # link is used to ask it to land).
+        cfg = self._config
+        hb = self._last_heartbeat
+        back = now - self._last_heartbeat_s <= cfg.link_timeout_s and hb is not None
+        if back and hb is not None:
+            if not hb.armed:
+                self._finish(Outcome.LINK_LOST, "link back: the vehicle is disarmed")
+                return
+            if self._pending is None:
+                assert self._profile is not None
+                self._event(f"link back with the vehicle armed: asking for {self._profile.land_mode_name}")
+                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+            else:
+                try:
+                    self._command_state()
+                except LinkTimeout:
+                    self._pending = None
+        if now - self._phase_start > cfg.link_lost_wait_s + (60.0 if back else 0.0):
+            self._finish(Outcome.LINK_LOST, "link lost: the autopilot's own failsafe has the vehicle")
 
     def _interrupt(self) -> None:
         if self.phase in (Phase.TAKEOFF, Phase.TRACK, Phase.HOLD):
@@ -401,33 +604,54 @@ class OffboardFlight:
         phase = self.phase
         elapsed = now - self._phase_start
         if phase is Phase.CONNECT:
-            if self._last_heartbeat is not None:
-                self._event(f"autopilot {self._last_heartbeat.autopilot} type {self._last_heartbeat.vehicle_type} "
-                            f"system {self._last_heartbeat.system_id}")
-                self._enter(Phase.PREFLIGHT)
-        elif phase is Phase.PREFLIGHT:
-            if self._poses >= cfg.preflight_poses and self._estimator.estimate(now).age_s < cfg.pose_timeout_s:
-                state = self._estimator.estimate(now)
-                x, y, z = state.position_m
-                # Mocap noise puts a vehicle on the floor a few mm below z = 0: allow 5 cm.
-                if not self._vehicle.contains((x, y, z + 0.05)) and not self._vehicle.contains((x, y, z - 0.05)):
-                    self._finish(Outcome.ABORTED_BEFORE_ARMING, f"preflight: vehicle at {_fmt(state.position_m)} is outside the flight volume")
+            hb = self._last_heartbeat
+            if hb is not None:
+                try:
+                    self._profile = resolve_profile(self._safety.autopilot, hb.autopilot)
+                except ConfigError as exc:
+                    self._finish(Outcome.ABORTED_BEFORE_ARMING, f"connect: {exc}")
                     return
-                self._event(f"preflight passed: pose at {_fmt(state.position_m)}")
+                self._event(f"connect: autopilot {hb.autopilot} ({self._profile.name}) type {hb.vehicle_type} "
+                            f"system {hb.system_id} component {hb.component_id}")
+                self._enter(Phase.PREFLIGHT)
+                self._plan_setup()
+        elif phase is Phase.PREFLIGHT:
+            if not self._run_setup(now):
+                return
+            if not self._checks_passed:
+                if self._poses >= cfg.preflight_poses and self._estimator.estimate(now).age_s < cfg.pose_timeout_s:
+                    why = self._preflight_checks(now)
+                    if why is not None:
+                        self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
+                        return
+                    self._checks_passed = True
+                elif elapsed > cfg.preflight_timeout_s:
+                    self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: no fresh pose stream within {cfg.preflight_timeout_s:g} s "
+                                 f"({self._poses} poses from the {self._safety.pose_source})")
+                    return
+                else:
+                    return
+            if self._wait_armable(now):
+                self._event("preflight passed")
                 self._enter(Phase.STREAM)
-            elif elapsed > cfg.preflight_timeout_s:
-                self._finish(Outcome.ABORTED_BEFORE_ARMING, f"preflight: no fresh pose stream within {cfg.preflight_timeout_s:g} s ({self._poses} poses)")
         elif phase is Phase.STREAM:
             if elapsed >= cfg.stream_before_offboard_s:
+                assert self._profile is not None
+                if self._safety.dry_run:
+                    self._finish(Outcome.DRY_RUN, self._dry_run_summary(now))
+                    return
                 self._enter(Phase.OFFBOARD)
-                self._send_command(MAV_CMD_DO_SET_MODE, _PX4_OFFBOARD)
+                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.offboard_mode)
         elif phase in (Phase.OFFBOARD, Phase.ARM):
             result = self._command_state()
             if result is None:
                 return
             if result != 0:
-                rejected = CommandRejected(self._pending.command if self._pending else 0, _COMMAND_NAMES.get(self._pending.command if self._pending else 0, "command"), result)
-                self._finish(Outcome.REJECTED, str(rejected))
+                command = self._pending.command if self._pending else 0
+                rejected = CommandRejected(command, _COMMAND_NAMES.get(command, "command"), result)
+                said = f" (the vehicle said: '{self._last_text}')" if self._last_text else ""
+                what = f"{self._profile.offboard_mode_name} " if phase is Phase.OFFBOARD and self._profile else ""
+                self._finish(Outcome.REJECTED, f"{what}{rejected}{said}; stopping before anything flies")
                 return
             self._pending = None
             if phase is Phase.OFFBOARD:
@@ -447,6 +671,16 @@ class OffboardFlight:
             if elapsed >= cfg.hold_s:
                 self._start_landing(self._reference(now))
         elif phase is Phase.LAND:
+            assert self._landing is not None
+            if elapsed > self._landing.duration_s + cfg.land_timeout_s and self._profile is not None:
+                # Still in the air long after the descent should have ended (a true
+                # mass far from the believed one, ground effect...): let the autopilot land.
+                self._event(f"failsafe: not landed {cfg.land_timeout_s:g} s after the descent; switching the "
+                            f"autopilot to {self._profile.land_mode_name}")
+                self._failsafe_outcome = self._outcome_after_landing
+                self._enter(Phase.FAILSAFE_LAND)
+                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+                return
             if self._landed_state == 1 or self._looks_landed(now):
                 if self._landed_since is None:
                     self._landed_since = now
@@ -467,13 +701,213 @@ class OffboardFlight:
                 self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
         elif phase is Phase.FAILSAFE_LAND:
             if self._last_heartbeat is not None and not self._last_heartbeat.armed:
-                self._finish(Outcome.POSE_LOST, "failsafe: vehicle landed and disarmed")
+                self._finish(self._failsafe_outcome, "failsafe: vehicle landed and disarmed")
             elif self._pending is not None and self._pending.result is None:
                 try:
                     self._command_state()
                 except LinkTimeout:
-                    self._event("AUTO.LAND never acknowledged; still commanding a level descent")
+                    self._event("the land mode was never acknowledged; still commanding a level descent")
                     self._pending = None
+            elif self._pending is not None and self._pending.result is not None:
+                if self._pending.result != 0:
+                    self._event(f"land mode refused ({CommandRejected.RESULT_NAMES.get(self._pending.result, self._pending.result)}); "
+                                "still commanding a level descent")
+                self._pending = None
+
+    # -------------------------------------------------------------- preflight
+    def _plan_setup(self) -> None:
+        profile = self._profile
+        assert profile is not None
+        cfg = self._config
+        streams = [(245, 5.0), (1, cfg.status_rate_hz)]
+        if self._from_autopilot:
+            streams += [(32, cfg.expected_pose_rate_hz), (31, cfg.expected_pose_rate_hz)]
+        for msg_id, rate in streams:
+            label = f"{MESSAGE_NAMES.get(msg_id, msg_id)} at {rate:g} Hz"
+            self._steps.append(_Step(f"SET_MESSAGE_INTERVAL {label}", self._interval_done(label, msg_id),
+                                     command=MAV_CMD_SET_MESSAGE_INTERVAL, params=(float(msg_id), 1e6 / rate)))
+        self._steps.append(_Step(f"read {profile.hover_thrust_param}", self._hover_done, param=profile.hover_thrust_param))
+        self._steps.append(_Step(f"read {profile.setpoint_timeout_param}", self._timeout_done, param=profile.setpoint_timeout_param))
+        if profile.name == "ardupilot":
+            self._steps.append(_Step("read GUID_OPTIONS", self._guid_options_done, param="GUID_OPTIONS"))
+            if self._safety.ardupilot_thrust == "climb_rate":
+                self._climb_rate = True
+                self._steps.append(_Step("read WPNAV_SPEED_UP", self._speed_done("WPNAV_SPEED_UP"), param="WPNAV_SPEED_UP"))
+                self._steps.append(_Step("read WPNAV_SPEED_DN", self._speed_done("WPNAV_SPEED_DN"), param="WPNAV_SPEED_DN"))
+
+    def _run_setup(self, now: float) -> bool:
+        """Advance the setup requests; True once all are answered (or given up)."""
+        cfg = self._config
+        while self._steps:
+            step = self._steps[0]
+            timed_out = now - step.sent_at >= cfg.command_timeout_s
+            if step.answer is None and not (timed_out and step.attempts > cfg.command_retries):
+                if timed_out:
+                    self._send_step(step)
+                    step.attempts += 1
+                    step.sent_at = now
+                return False
+            self._steps.popleft()
+            why = step.on_done(step.answer)
+            if why is not None:
+                self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
+                return False
+        return True
+
+    def _send_step(self, step: _Step) -> None:
+        if step.param:
+            if step.set_value is None:
+                self._link.queue_param_read(step.param)
+            else:
+                self._link.queue_param_set(step.param, step.set_value, step.param_type)
+        else:
+            self._link.queue_command(step.command, step.params, confirmation=step.attempts)
+
+    def _interval_done(self, label: str, msg_id: int) -> Callable[[CommandAck | ParamValue | None], str | None]:
+        def done(answer: CommandAck | ParamValue | None) -> str | None:
+            if isinstance(answer, CommandAck):
+                word = CommandRejected.RESULT_NAMES.get(answer.result, f"result {answer.result}")
+                self._event(f"setup: MAV_CMD_SET_MESSAGE_INTERVAL {label}: {word}")
+            else:
+                self._event(f"setup: MAV_CMD_SET_MESSAGE_INTERVAL {label}: never acknowledged "
+                            f"({self._config.command_retries + 1} tries)")
+            return None
+        return done
+
+    def _hover_done(self, answer: CommandAck | ParamValue | None) -> str | None:
+        profile = self._profile
+        assert profile is not None
+        own = self._vehicle.hover_thrust
+        if isinstance(answer, ParamValue) and 0.05 <= answer.value <= 0.95:
+            u = answer.value
+            k = self._vehicle.thrust_model_factor
+            max_thrust_n = self._vehicle.mass_kg * 9.81 / ((1.0 - k) * u + k * u * u)
+            if abs(u - own) > 1e-6:
+                self._vehicle = dataclasses.replace(self._vehicle, max_thrust_n=max_thrust_n)
+            self._event(f"setup: hover thrust {u:.4f} from {profile.hover_thrust_param} (profile {own:.4f})")
+        elif isinstance(answer, ParamValue):
+            self._event(f"setup: {profile.hover_thrust_param} = {answer.value:g} is implausible; hover thrust "
+                        f"{own:.4f} from the profile")
+        else:
+            self._event(f"setup: {profile.hover_thrust_param} not reported; hover thrust {own:.4f} from the profile")
+        return None
+
+    def _timeout_done(self, answer: CommandAck | ParamValue | None) -> str | None:
+        profile = self._profile
+        assert profile is not None
+        if isinstance(answer, ParamValue):
+            self._event(f"setup: {profile.setpoint_timeout_param} = {answer.value:g} s (setpoint-loss timeout)")
+        else:
+            self._event(f"setup: {profile.setpoint_timeout_param} not reported")
+        return None
+
+    def _guid_options_done(self, answer: CommandAck | ParamValue | None) -> str | None:
+        if not isinstance(answer, ParamValue):
+            return "GUID_OPTIONS could not be read, so the meaning of thrust is unknown"
+        value = int(answer.value)
+        want = value & ~_GUID_OPTIONS_THRUST if self._climb_rate else value | _GUID_OPTIONS_THRUST
+        meaning = "a climb rate (0.5 holds altitude)" if self._climb_rate else "thrust"
+        if value == want:
+            self._event(f"setup: GUID_OPTIONS = {value}: thrust means {meaning}")
+            return None
+
+        def verified(echo: CommandAck | ParamValue | None) -> str | None:
+            if isinstance(echo, ParamValue) and int(echo.value) == want:
+                self._event(f"setup: GUID_OPTIONS set to {want} and verified: thrust means {meaning}")
+                return None
+            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
+            return f"setting GUID_OPTIONS to {want} failed ({got}); thrust would not mean {meaning}"
+
+        self._steps.appendleft(_Step(f"set GUID_OPTIONS {want}", verified, param="GUID_OPTIONS",
+                                     set_value=float(want), param_type=_MAV_PARAM_TYPE_INT32))
+        return None
+
+    def _speed_done(self, name: str) -> Callable[[CommandAck | ParamValue | None], str | None]:
+        def done(answer: CommandAck | ParamValue | None) -> str | None:
+            if isinstance(answer, ParamValue) and answer.value > 0:
+                if name == "WPNAV_SPEED_UP":
+                    self._speed_up_m_s = answer.value / 100.0
+                else:
+                    self._speed_dn_m_s = answer.value / 100.0
+                self._event(f"setup: {name} = {answer.value:g} cm/s (climb-rate thrust scale)")
+                return None
+            return f"{name} could not be read; the climb-rate meaning of thrust has no scale"
+        return done
+
+    def _preflight_checks(self, now: float) -> str | None:
+        """Every check before arming; the reason of the first failure, or None."""
+        cfg = self._config
+        state = self._estimator.estimate(now)
+        x, y, z = state.position_m
+        span = self._preflight_last_s - (self._preflight_first_s or self._preflight_last_s)
+        if self._preflight_count >= 2 and span > 0:
+            rate = (self._preflight_count - 1) / span
+            self._event(f"preflight: pose rate {rate:.1f} Hz (expected {cfg.expected_pose_rate_hz:g})")
+            if rate < cfg.min_pose_rate_fraction * cfg.expected_pose_rate_hz:
+                return (f"pose rate {rate:.1f} Hz is below {cfg.min_pose_rate_fraction:g} x the expected "
+                        f"{cfg.expected_pose_rate_hz:g} Hz")
+        if self._max_jump_m > cfg.max_pose_jump_m:
+            return f"the pose jumped {self._max_jump_m:.3f} m between two samples on the ground (limit {cfg.max_pose_jump_m:g} m)"
+        # Mocap noise puts a vehicle on the floor a few mm below z = 0: allow 5 cm.
+        if not self._vehicle.contains((x, y, z + 0.05)) and not self._vehicle.contains((x, y, z - 0.05)):
+            return f"vehicle at {_fmt(state.position_m)} is outside the flight volume"
+        self._event(f"preflight: pose at {_fmt(state.position_m)}, no jumps (largest step {self._max_jump_m:.3f} m)")
+        if self._fence is not None:
+            if not self._inside_fence(state.position_m):
+                return f"vehicle at {_fmt(state.position_m)} is outside the geofence {_fmt6(self._fence)}"
+            n = max(2, int(self._trajectory.duration_s * 20.0) + 1)
+            for i in range(n):
+                p = self._trajectory.sample(self._trajectory.duration_s * i / (n - 1)).position_m
+                if not self._inside_fence(p):
+                    return f"the trajectory leaves the geofence {_fmt6(self._fence)} at {_fmt(p)}"
+            self._event(f"preflight: trajectory inside the geofence {_fmt6(self._fence)}")
+        status = self._sys_status
+        if status is not None and status.battery_remaining_pct >= 0:
+            if status.battery_remaining_pct < cfg.min_battery_pct:
+                return f"battery at {status.battery_remaining_pct} % (minimum {cfg.min_battery_pct:g} %)"
+            self._event(f"preflight: battery {status.battery_remaining_pct} %, {status.battery_voltage_v:.2f} V")
+        else:
+            self._event("preflight: battery not reported")
+        return None
+
+    def _wait_armable(self, now: float) -> bool:
+        status = self._sys_status
+        if status is None or status.armable:
+            if self._armable_since is not None:
+                self._event("preflight: the autopilot is armable")
+            return True
+        cfg = self._config
+        if self._armable_since is None:
+            self._armable_since = now
+            self._next_countdown_s = now
+        left = cfg.armable_timeout_s - (now - self._armable_since)
+        said = f" (last message: '{self._last_text}')" if self._last_text else ""
+        if left <= 0:
+            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: the autopilot did not become armable within "
+                         f"{cfg.armable_timeout_s:g} s{said}")
+            return False
+        if now >= self._next_countdown_s:
+            self._next_countdown_s = now + 5.0
+            text = f"waiting for the autopilot to become armable (pre-arm checks failing): {left:.0f} s left{said}"
+            self._event(text)
+            log.warning("%s", text)
+        return False
+
+    def _dry_run_summary(self, now: float) -> str:
+        profile = self._profile
+        assert profile is not None
+        start = self._estimator.estimate(now).position_m
+        first = self._trajectory.waypoints_m[0]
+        mode = ", ".join(f"{v:g}" for v in profile.offboard_mode)
+        return (f"dry run: every check passed. Would switch to {profile.offboard_mode_name} (MAV_CMD_DO_SET_MODE {mode}), "
+                f"arm, take off from {_fmt(start)} to {_fmt(tuple(first))}, fly the {self._trajectory.kind} trajectory "
+                f"for {self._trajectory.duration_s:.1f} s, hold {self._config.hold_s:g} s, land at "
+                f"{self._config.land_speed_m_s:g} m/s and disarm; nothing was armed")
+
+    def _inside_fence(self, p: tuple[float, float, float] | Sequence[float]) -> bool:
+        f = self._fence
+        assert f is not None
+        return f[0] <= p[0] <= f[1] and f[2] <= p[1] <= f[3] and f[4] <= p[2] <= f[5]
 
     def _looks_landed(self, now: float) -> bool:
         state = self._estimator.estimate(now)
@@ -518,11 +952,21 @@ class OffboardFlight:
             self._failsafe_descent(now, state)
             return
         if state.age_s > self._config.pose_timeout_s:
-            self._event(f"failsafe: no pose for {state.age_s:.3f} s; switching the autopilot to AUTO.LAND")
+            assert self._profile is not None
+            self._event(f"failsafe: no pose for {state.age_s:.3f} s; switching the autopilot to {self._profile.land_mode_name}")
             self._enter(Phase.FAILSAFE_LAND)
-            self._send_command(MAV_CMD_DO_SET_MODE, _PX4_AUTO_LAND)
+            self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
             self._failsafe_descent(now, state)
             return
+        fence = self._fence
+        if fence is not None and phase is not Phase.LAND:
+            p = state.position_m
+            if not (fence[0] <= p[0] <= fence[1] and fence[2] <= p[1] <= fence[3] and fence[4] <= p[2] <= fence[5]):
+                self._event(f"failsafe: geofence breach at {_fmt(p)} (fence {_fmt6(fence)}); landing from here")
+                self._outcome_after_landing = Outcome.GEOFENCE
+                here = self._reference(now)
+                self._start_landing(dataclasses.replace(here, position_m=(p[0], p[1], max(p[2], 0.0))))
+                phase = self.phase
         coasting = state.age_s > 1.5 * self._pose_period
         if coasting != self._coasting:
             self._coasting = coasting
@@ -536,7 +980,11 @@ class OffboardFlight:
             # until the next pose (dead reckoning through dropouts).
             if state.age_s < 1.5 * self._pose_period:
                 self._last_acceleration = self._controller.commanded_acceleration(state, reference)
-        thrust = self._vehicle.normalized_thrust(command.thrust_n)
+        if self._climb_rate:
+            climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
+            thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
+        else:
+            thrust = self._vehicle.normalized_thrust(command.thrust_n)
         link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
         flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
@@ -545,7 +993,10 @@ class OffboardFlight:
         # Open loop, level, a little under hover thrust: a slow sink if the
         # autopilot did not take over.
         thrust_n = 0.9 * self._vehicle.mass_kg * 9.81
-        thrust = self._vehicle.normalized_thrust(thrust_n)
+        if self._climb_rate:
+            thrust = climb_rate_thrust(-self._config.land_speed_m_s, self._speed_up_m_s, self._speed_dn_m_s)
+        else:
+            thrust = self._vehicle.normalized_thrust(thrust_n)
         self._link.queue_attitude_target(now, 0.0, 0.0, state.yaw_rad, thrust)
         reference = self._reference(now)
         command = AttitudeCommand(thrust_n, 0.0, 0.0, state.yaw_rad)
@@ -571,5 +1022,9 @@ class OffboardFlight:
             self._on_tick(self.phase, now, mission_t, math.dist(p, pd))
 
 
-def _fmt(p: tuple[float, float, float]) -> str:
+def _fmt(p: tuple[float, ...] | Sequence[float]) -> str:
     return "[" + ", ".join(f"{v:.3f}" for v in p) + "]"
+
+
+def _fmt6(f: tuple[float, ...]) -> str:
+    return f"x {f[0]:g}..{f[1]:g}, y {f[2]:g}..{f[3]:g}, z {f[4]:g}..{f[5]:g} m"

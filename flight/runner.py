@@ -36,10 +36,11 @@ from flight.flightplan import FlightPlan, make_flight_plan
 from flight.link import MavlinkLink, TlogWriter
 from flight.metrics import tracking_errors
 from flight.mission import Mission
-from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase
+from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase, SafetyOptions
+from flight.signing import load_signing_key
 from flight.sinks import FlightSink
 from flight.trajectory import Trajectory
-from flight.transport import UdpTransport, open_transport
+from flight.transport import Transport, UdpTransport, open_transport
 
 __all__ = ["EmulatorProcess", "RunOptions", "build_trajectory", "fly", "new_run_dir"]
 
@@ -60,6 +61,24 @@ class RunOptions:
         Output folder (created).
     connect_timeout_s:
         Wall-clock wait for the first HEARTBEAT.
+    autopilot:
+        ``auto``, ``px4`` or ``ardupilot`` (also the bundled emulator's flavour).
+    signing_key:
+        MAVLink 2 signing key file (also given to the bundled emulator).
+    dry_run:
+        Everything except mode switch and arming.
+    pose_source:
+        ``mocap``, ``mocap:ADDRESS`` (a mocap bridge's port) or ``autopilot``.
+    forward_mocap:
+        Forward mocap poses to the autopilot's estimator.
+    ardupilot_thrust:
+        ``thrust`` (GUID_OPTIONS bit 3) or ``climb_rate``.
+    geofence_margin_m:
+        Margin around the world's bounds (or the flight volume) before the fence trips.
+    min_battery_pct:
+        Preflight battery minimum where the vehicle reports one.
+    emulator_args:
+        Extra ``sim-vehicle`` options for the bundled emulator (tests inject faults this way).
     """
 
     connect: str | None = None
@@ -67,6 +86,15 @@ class RunOptions:
     speed: float | None = None
     run_dir: Path = Path("logs/run")
     connect_timeout_s: float = 10.0
+    autopilot: str = "auto"
+    signing_key: Path | None = None
+    dry_run: bool = False
+    pose_source: str = "mocap"
+    forward_mocap: bool = False
+    ardupilot_thrust: str = "thrust"
+    geofence_margin_m: float = 0.5
+    min_battery_pct: float = 20.0
+    emulator_args: tuple[str, ...] = ()
 
 
 def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
@@ -219,6 +247,8 @@ def fly(
     if options.connect is None:
         emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed,
                                                share_core=options.lockstep)
+        emulator = EmulatorProcess(emulator.args + _emulator_extras(options), share_core=options.lockstep)
+    fence = tuple(plan.world.bounds_m) if plan.world is not None else tuple(mission.vehicle.flight_volume_m)
     _write_mission(run_dir, mission, emulator)
     _write_plan(run_dir, mission, plan)
     for sink in sinks:
@@ -228,11 +258,11 @@ def fly(
         if emulator is not None:
             with emulator:
                 transport = UdpTransport.connect(*_host_port(emulator.address))
-                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks)
+                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
         else:
             assert options.connect is not None
             transport = open_transport(options.connect)
-            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks)
+            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
     summary = _write_results(run_dir, mission, trajectory, result)
     for sink in sinks:
         sink.finish(result)
@@ -244,10 +274,20 @@ def _host_port(address: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _emulator_extras(options: RunOptions) -> list[str]:
+    extras = list(options.emulator_args)
+    if options.autopilot == "ardupilot":
+        extras += ["--autopilot", "ardupilot"]
+    if options.signing_key is not None:
+        extras += ["--signing-key", str(options.signing_key)]
+    return extras
+
+
 def _fly_over(
-    mission: Mission, trajectory: Trajectory, transport: UdpTransport, options: RunOptions, tlog_file: Any,
+    mission: Mission, trajectory: Trajectory, transport: Transport, options: RunOptions, tlog_file: Any,
     wall_origin_us: int, on_tick: Callable[[Phase, float, float, float], None] | None,
     on_flight: Callable[[OffboardFlight], None] | None, sinks: Sequence[FlightSink],
+    fence: tuple[float, ...] | None = None,
 ) -> FlightResult:
     speed = options.speed or 1.0
     wall_start = time.monotonic()
@@ -262,7 +302,15 @@ def _fly_over(
         now = flight._now if (flight is not None and options.lockstep) else time.monotonic() - wall_start
         return wall_origin_us + int(now * 1e6)
 
-    link = MavlinkLink(transport, tlog=TlogWriter(tlog_file, stamp))
+    key = load_signing_key(options.signing_key) if options.signing_key is not None else None
+    pose_transport = None
+    source = options.pose_source
+    if source.startswith("mocap:"):
+        pose_transport = open_transport(source.split(":", 1)[1])
+        source = "mocap"
+    link = MavlinkLink(transport, tlog=TlogWriter(tlog_file, stamp), signing_key=key, pose_transport=pose_transport)
+    safety = SafetyOptions(autopilot=options.autopilot, pose_source=source, forward_mocap=options.forward_mocap,
+                           dry_run=options.dry_run, geofence_m=fence, ardupilot_thrust=options.ardupilot_thrust)  # type: ignore[arg-type]
     config = FlightConfig(
         pose_timeout_s=mission.pose_timeout_s,
         hold_s=mission.hold_s,
@@ -270,9 +318,11 @@ def _fly_over(
         land_speed_m_s=mission.land_speed_m_s,
         expected_pose_rate_hz=mission.emulator.mocap.rate_hz,
         connect_timeout_s=options.connect_timeout_s,
+        geofence_margin_m=options.geofence_margin_m,
+        min_battery_pct=options.min_battery_pct,
     )
     flight = OffboardFlight(link, trajectory, _controller(mission), mission.vehicle, config,
-                            lockstep=options.lockstep, clock=clock, on_tick=on_tick, sinks=sinks)
+                            lockstep=options.lockstep, clock=clock, on_tick=on_tick, sinks=sinks, safety=safety)
     if on_flight is not None:
         on_flight(flight)
     try:
@@ -282,6 +332,8 @@ def _fly_over(
     stats = link.stats
     counters = (f"link: {stats.packets_received} packets in, {stats.packets_sent} out, "
                 f"{stats.bad_packets} bad, {stats.foreign_packets} foreign")
+    if key is not None:
+        counters += f", signed; {stats.unsigned_rejected} unsigned and {stats.bad_signatures} wrongly signed rejected"
     result.events.append((round(result.sim_time_s, 6), counters))
     result.link_stats = dataclasses.asdict(stats)
     return result

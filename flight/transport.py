@@ -7,18 +7,27 @@ A transport moves whole datagrams.  It knows nothing of MAVLink; the link
 * ``udpout:HOST:PORT`` send there (from an ephemeral local port) and read replies;
 * ``udp:HOST:PORT``    the same as ``udpin`` (pymavlink's meaning);
 * ``HOST:PORT``        the same as ``udpout`` here: the common case of flying
-  a vehicle or emulator that listens on a known port (PX4 SITL offers 14540).
+  a vehicle or emulator that listens on a known port (PX4 SITL offers 14540);
+* ``tcp:HOST:PORT``    connect to a TCP server (ArduPilot SITL serves 5760);
+* ``tcpin:HOST:PORT``  wait for one TCP client;
+* ``serial:DEVICE[:BAUD]`` or a bare ``/dev/...`` path (``/dev/ttyACM0:921600``):
+  a serial port or USB telemetry radio (needs pyserial; 57600 baud by default).
+
+TCP and serial are byte streams: their transports hand up whole MAVLink
+frames only (a frame split across reads waits for its tail), so the link
+above sees the same "datagrams" as on UDP.
 """
 
 from __future__ import annotations
 
 import collections
 import socket
-from typing import Protocol
+from typing import Any, Protocol
 
 from flight.errors import ConfigError, LinkTimeout
 
-__all__ = ["MemoryTransport", "Transport", "UdpTransport", "memory_pair", "open_transport", "parse_address"]
+__all__ = ["MemoryTransport", "SerialTransport", "StreamTransport", "TcpTransport", "Transport", "UdpTransport",
+           "complete_frames", "memory_pair", "open_transport", "parse_address"]
 
 _MAX_DATAGRAM = 65535
 
@@ -50,6 +59,7 @@ class UdpTransport:
         self._timeout: float | None = None  # no timeout applied yet (any float differs)
         self._keep_first_peer = False
         self.dropped_foreign = 0
+        self.last_sender: tuple[str, int] | None = None
 
     @classmethod
     def listen(cls, host: str, port: int, *, keep_first_peer: bool = False) -> UdpTransport:
@@ -82,6 +92,20 @@ class UdpTransport:
         """Where datagrams go, once known."""
         return self._peer
 
+    def fileno(self) -> int:
+        """The socket's descriptor (for ``select``)."""
+        return self._sock.fileno()
+
+    def lock_peer(self) -> None:
+        """Keep the last sender as the only peer from now on; strangers are dropped.
+
+        A signing emulator calls this on the first correctly signed packet, so
+        an unsigned stranger cannot take the one peer slot first.
+        """
+        if self.last_sender is not None:
+            self._peer = self.last_sender
+            self._keep_first_peer = True
+
     def send(self, datagram: bytes) -> None:
         if self._peer is None:
             return
@@ -104,6 +128,7 @@ class UdpTransport:
             except ConnectionRefusedError:
                 continue  # ICMP from an earlier send to a closed port; keep waiting
             sender = (address[0], address[1])
+            self.last_sender = sender
             if self._peer is None or not (self._fixed_peer or self._keep_first_peer):
                 self._peer = sender
             elif sender != self._peer:
@@ -141,6 +166,172 @@ def memory_pair() -> tuple[MemoryTransport, MemoryTransport]:
     return MemoryTransport(a, b), MemoryTransport(b, a)
 
 
+def complete_frames(buffer: bytearray) -> int:
+    """Length of the longest prefix of ``buffer`` that ends on a MAVLink frame boundary.
+
+    Bytes that cannot start a frame count as complete (the link skips them as
+    garbage); a frame whose tail has not arrived yet is left for later.
+    """
+    i, n, end = 0, len(buffer), 0
+    while i < n:
+        magic = buffer[i]
+        if magic == 0xFD:
+            if i + 3 > n:
+                break
+            size = 12 + buffer[i + 1] + (13 if buffer[i + 2] & 1 else 0)
+        elif magic == 0xFE:
+            if i + 2 > n:
+                break
+            size = 8 + buffer[i + 1]
+        else:
+            i += 1
+            end = i
+            continue
+        if i + size > n:
+            break
+        i += size
+        end = i
+    return end
+
+
+class StreamTransport:
+    """Whole MAVLink frames over a byte stream (base of TCP and serial; see :func:`complete_frames`)."""
+
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+
+    def _read(self, timeout_s: float) -> bytes:
+        raise NotImplementedError
+
+    def receive(self, timeout_s: float) -> bytes:
+        while True:
+            data = self._read(timeout_s)
+            self._buffer += data
+            end = complete_frames(self._buffer)
+            if end:
+                out = bytes(self._buffer[:end])
+                del self._buffer[:end]
+                return out
+            if len(self._buffer) > 4 * _MAX_FRAME:  # no frame start in sight: drop the noise
+                self._buffer.clear()
+
+
+_MAX_FRAME = 280
+
+
+class TcpTransport(StreamTransport):
+    """A TCP connection (``tcp:`` connects, ``tcpin:`` accepts one client)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        super().__init__()
+        self._sock = sock
+        self._timeout: float | None = None
+
+    @classmethod
+    def connect(cls, host: str, port: int, *, timeout_s: float = 5.0) -> TcpTransport:
+        """Connect to ``host:port``."""
+        sock = socket.create_connection((host, port), timeout=timeout_s)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return cls(sock)
+
+    @classmethod
+    def accept(cls, host: str, port: int, *, timeout_s: float = 30.0) -> TcpTransport:
+        """Listen on ``host:port`` and accept one client."""
+        server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind((host, port))
+        server.listen(1)
+        server.settimeout(timeout_s)
+        try:
+            sock, _ = server.accept()
+        except TimeoutError:
+            raise LinkTimeout(f"no TCP client on {host}:{port} within {timeout_s:g} s") from None
+        finally:
+            server.close()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return cls(sock)
+
+    def fileno(self) -> int:
+        """The socket's descriptor (for ``select``)."""
+        return self._sock.fileno()
+
+    def _read(self, timeout_s: float) -> bytes:
+        if timeout_s != self._timeout:
+            self._sock.settimeout(max(timeout_s, 0.0))
+            self._timeout = timeout_s
+        try:
+            data = self._sock.recv(_MAX_DATAGRAM)
+        except (TimeoutError, BlockingIOError):
+            raise LinkTimeout(f"no data within {timeout_s:.3f} s") from None
+        except OSError as exc:
+            raise LinkTimeout(f"the TCP connection failed ({exc.strerror or exc})") from None
+        if not data:
+            raise LinkTimeout("the TCP peer closed the connection")
+        return data
+
+    def send(self, datagram: bytes) -> None:
+        try:
+            self._sock.sendall(datagram)
+        except OSError:
+            pass  # a closed peer: the heartbeat watchdog upstream notices
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class SerialTransport(StreamTransport):
+    """A serial port (USB, telemetry radio) through pyserial, raw 8N1."""
+
+    def __init__(self, port: Any) -> None:
+        super().__init__()
+        self._port = port
+
+    @classmethod
+    def open(cls, device: str, baud: int) -> SerialTransport:
+        """Open ``device`` at ``baud``.
+
+        Raises
+        ------
+        ConfigError
+            pyserial is missing or the device cannot be opened.
+        """
+        try:
+            import serial  # type: ignore[import-untyped]  # optional: only serial links need it
+        except ImportError:
+            raise ConfigError("--connect", "address", f"'{device}' is a serial port but pyserial is not installed",
+                              "pip install pyserial") from None
+        try:
+            port = serial.Serial(device, baudrate=baud, timeout=0)
+        except (OSError, ValueError, serial.SerialException) as exc:
+            raise ConfigError("--connect", "address", f"cannot open serial port '{device}' ({exc})",
+                              "check the device path, its permissions (dialout group) and the baud rate") from exc
+        return cls(port)
+
+    def fileno(self) -> int:
+        """The port's descriptor (for ``select``)."""
+        return int(self._port.fileno())
+
+    def _read(self, timeout_s: float) -> bytes:
+        import select as _select
+
+        waiting = self._port.in_waiting
+        if not waiting:
+            ready, _, _ = _select.select([self._port.fileno()], [], [], max(timeout_s, 0.0))
+            if not ready:
+                raise LinkTimeout(f"no data within {timeout_s:.3f} s")
+            waiting = max(self._port.in_waiting, 1)
+        return bytes(self._port.read(waiting))
+
+    def send(self, datagram: bytes) -> None:
+        try:
+            self._port.write(datagram)
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self._port.close()
+
+
 def parse_address(url: str, *, source: str = "--connect") -> tuple[str, str, int]:
     """Split an address into ``(mode, host, port)`` with mode ``"in"`` or ``"out"``.
 
@@ -160,7 +351,8 @@ def parse_address(url: str, *, source: str = "--connect") -> tuple[str, str, int
             source,
             "address",
             f"cannot use '{url}'",
-            "write udpin:HOST:PORT, udpout:HOST:PORT or HOST:PORT (e.g. 127.0.0.1:14540)",
+            "write udpin:HOST:PORT, udpout:HOST:PORT, HOST:PORT (e.g. 127.0.0.1:14540), tcp:HOST:PORT, "
+            "tcpin:HOST:PORT or serial:/dev/ttyACM0:57600",
         )
     host, _, port_text = hostport.rpartition(":")
     if not host or not port_text.isdigit() or not 0 <= int(port_text) <= 65535:
@@ -168,8 +360,26 @@ def parse_address(url: str, *, source: str = "--connect") -> tuple[str, str, int
     return mode, host, int(port_text)
 
 
-def open_transport(url: str) -> UdpTransport:
-    """Open a UDP transport from an address string (see the module docstring)."""
+def open_transport(url: str) -> UdpTransport | TcpTransport | SerialTransport:
+    """Open a transport from an address string (see the module docstring)."""
+    scheme, _, rest = url.partition(":")
+    if scheme == "serial" or url.startswith("/dev/") or url.upper().startswith("COM"):
+        path = rest if scheme == "serial" else url
+        device, _, baud_text = path.partition(":") if not path.upper().startswith("COM") or ":" in path else (path, "", "")
+        if baud_text and not baud_text.isdigit():
+            raise ConfigError("--connect", "address", f"'{url}': baud rate '{baud_text}' is not a number", "write e.g. serial:/dev/ttyACM0:921600")
+        return SerialTransport.open(device, int(baud_text or 57600))
+    if scheme in ("tcp", "tcpin"):
+        host, _, port_text = rest.rpartition(":")
+        if not host or not port_text.isdigit():
+            raise ConfigError("--connect", "address", f"'{url}' has no valid HOST:PORT", "write e.g. tcp:127.0.0.1:5760")
+        try:
+            if scheme == "tcp":
+                return TcpTransport.connect(host, int(port_text))
+            return TcpTransport.accept(host, int(port_text))
+        except OSError as exc:
+            raise ConfigError("--connect", "address", f"cannot open '{url}' ({exc.strerror or exc})",
+                              "check that the vehicle (or SITL) serves TCP there") from exc
     mode, host, port = parse_address(url)
     try:
         if mode == "in":

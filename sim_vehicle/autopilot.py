@@ -18,7 +18,13 @@ Behaviour copied from PX4 (see ``shared/mavlink-facts.md`` sections 1-2):
   ``failsafe_descent_m_s``, land, disarm;
 * AUTO.LAND (main 4, sub 6) does the same descent on request;
 * disarm in the air is refused unless forced (param2 = 21196); a landed vehicle
-  disarms itself after ``auto_disarm_s`` (PX4's ``COM_DISARM_LAND``).
+  disarms itself after ``auto_disarm_s`` (PX4's ``COM_DISARM_LAND``);
+* MAV_CMD_NAV_TAKEOFF (22) while armed climbs to param7 (or
+  ``MIS_TAKEOFF_ALT``) in AUTO.TAKEOFF, then holds in AUTO.LOITER;
+* parameters (``params``) answer the parameter protocol; ``COM_OF_LOSS_T``
+  and ``MPC_THR_HOVER`` are live;
+* ``deny_arming`` / ``deny_mode`` make arming / OFFBOARD fail with a
+  STATUSTEXT reason, as a failing pre-arm check does (fault injection).
 """
 
 from __future__ import annotations
@@ -30,12 +36,14 @@ from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_eul
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
 
-__all__ = ["AutopilotConfig", "Px4Autopilot", "MAV_RESULT"]
+__all__ = ["AutopilotConfig", "Px4Autopilot", "MAV_RESULT", "MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32"]
+
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 
 MAV_RESULT = {"ACCEPTED": 0, "TEMPORARILY_REJECTED": 1, "DENIED": 2, "UNSUPPORTED": 3, "FAILED": 4}
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-SUB_AUTO_LOITER, SUB_AUTO_LAND = 3, 6
+SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_LAND = 2, 3, 6
 _FORCE_MAGIC = 21196
 _HOLD_MODES = {MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_STABILIZED, MAIN_ACRO}
 
@@ -62,14 +70,31 @@ class AutopilotConfig:
     failsafe_descent_m_s: float = 0.5
     auto_disarm_s: float = 2.0
     preflight_disarm_s: float = 10.0
+    hover_thrust: float = 0.5
+    deny_arming: str = ""
+    deny_mode: str = ""
+    estimator_ready_s: float = 0.0
+    params: tuple[tuple[str, float], ...] = ()
 
 
 class Px4Autopilot:
     """Modes, arming, setpoint handling and failsafes of a PX4 multicopter (mutable)."""
 
+    mav_autopilot = 12
+    name = "px4"
+
     def __init__(self, profile: VehicleProfile, config: AutopilotConfig | None = None) -> None:
         self._profile = profile
         self.config = config or AutopilotConfig()
+        self.params: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}
+        self._init_params()
+        for name, value in self.config.params:
+            if name not in self.params:
+                raise ValueError(f"unknown parameter {name} (known: {', '.join(sorted(self.params))})")
+            self.params[name] = value
+        self.statustexts: list[tuple[int, str]] = []
+        self._takeoff_alt_m: float | None = None
         self.armed = False
         self.main_mode = MAIN_POSCTL
         self.sub_mode = 0
@@ -84,6 +109,41 @@ class Px4Autopilot:
         self.events: list[tuple[float, str]] = []
         self.setpoints_received = 0
         self.setpoints_ignored = 0
+
+    def _init_params(self) -> None:
+        c = self.config
+        for name, value, kind in (
+            ("COM_OF_LOSS_T", c.offboard_loss_timeout_s, MAV_PARAM_TYPE_REAL32),
+            ("MPC_THR_HOVER", c.hover_thrust, MAV_PARAM_TYPE_REAL32),
+            ("COM_DISARM_LAND", c.auto_disarm_s, MAV_PARAM_TYPE_REAL32),
+            ("COM_DISARM_PRFLT", c.preflight_disarm_s, MAV_PARAM_TYPE_REAL32),
+            ("MIS_TAKEOFF_ALT", 2.5, MAV_PARAM_TYPE_REAL32),
+            ("MAV_FWDEXTSP", 1, MAV_PARAM_TYPE_INT32),
+        ):
+            self.params[name] = float(value)
+            self.param_types[name] = kind
+
+    def set_param(self, name: str, value: float) -> bool:
+        """PARAM_SET: store a known parameter (ints as their float value); False if unknown."""
+        if name not in self.params:
+            return False
+        self.params[name] = float(int(value)) if self.param_types[name] == MAV_PARAM_TYPE_INT32 else float(value)
+        return True
+
+    @property
+    def _loss_timeout_s(self) -> float:
+        return self.params["COM_OF_LOSS_T"]
+
+    def armable(self, time_s: float) -> bool:
+        """Pre-arm checks pass (the estimator has converged), as SYS_STATUS reports them.
+
+        An injected ``deny_arming`` is a check only the arm command runs (as a
+        real autopilot has): SYS_STATUS still says armable.
+        """
+        return time_s >= self.config.estimator_ready_s
+
+    def _say(self, severity: int, text: str) -> None:
+        self.statustexts.append((severity, text))
 
     # --------------------------------------------------------------- heartbeat
     @property
@@ -110,7 +170,7 @@ class Px4Autopilot:
 
     def offboard_signal_ok(self, time_s: float) -> bool:
         """Whether the attitude-setpoint stream is alive (PX4's offboardCheck)."""
-        return time_s - self._setpoint_time_s < self.config.offboard_loss_timeout_s
+        return time_s - self._setpoint_time_s < self._loss_timeout_s
 
     def _event(self, time_s: float, text: str) -> None:
         self.events.append((time_s, text))
@@ -137,17 +197,35 @@ class Px4Autopilot:
             return self._arm_disarm(time_s, params)
         if command == 176:  # MAV_CMD_DO_SET_MODE
             return self._set_mode(time_s, params)
-        if command in (511, 512, 520):  # message interval / request message: accepted, rates fixed
+        if command == 22:  # MAV_CMD_NAV_TAKEOFF
+            return self._nav_takeoff(time_s, params)
+        if command in (511, 512, 520):  # rates and requested messages: the server acts on them
             return MAV_RESULT["ACCEPTED"]
         return MAV_RESULT["UNSUPPORTED"]
+
+    def _nav_takeoff(self, time_s: float, params: tuple[float, ...]) -> int:
+        if not self.armed:
+            self._say(4, "Takeoff denied: disarmed")
+            return MAV_RESULT["TEMPORARILY_REJECTED"]
+        alt = params[6]
+        self._takeoff_alt_m = alt if math.isfinite(alt) and alt > 0 else self.params["MIS_TAKEOFF_ALT"]
+        self.main_mode, self.sub_mode = MAIN_AUTO, SUB_AUTO_TAKEOFF
+        self._event(time_s, f"takeoff to {self._takeoff_alt_m:g} m")
+        return MAV_RESULT["ACCEPTED"]
 
     def _arm_disarm(self, time_s: float, params: tuple[float, ...]) -> int:
         arm, force = params[0], params[1] == _FORCE_MAGIC
         if arm == 1.0:
             if self.armed:
                 return MAV_RESULT["ACCEPTED"]
+            if not self.armable(time_s) or self.config.deny_arming:
+                reason = self.config.deny_arming or "estimator not ready"
+                self._event(time_s, f"arming denied: {reason}")
+                self._say(3, f"Arming denied: {reason}")
+                return MAV_RESULT["TEMPORARILY_REJECTED"]
             if self.main_mode == MAIN_OFFBOARD and not self.offboard_signal_ok(time_s):
                 self._event(time_s, "arming denied: no offboard signal")
+                self._say(3, "Arming denied: no offboard signal")
                 return MAV_RESULT["TEMPORARILY_REJECTED"]
             self.armed, self.failsafe = True, False
             self._armed_time_s = time_s
@@ -170,6 +248,10 @@ class Px4Autopilot:
         if not base & 1:
             return MAV_RESULT["UNSUPPORTED"]
         if main == MAIN_OFFBOARD:
+            if self.config.deny_mode:
+                self._event(time_s, f"OFFBOARD rejected: {self.config.deny_mode}")
+                self._say(3, f"Offboard unavailable: {self.config.deny_mode}")
+                return MAV_RESULT["TEMPORARILY_REJECTED"]
             if not self.offboard_signal_ok(time_s):
                 self._event(time_s, "OFFBOARD rejected: no setpoint stream")
                 return MAV_RESULT["TEMPORARILY_REJECTED"]
@@ -203,7 +285,16 @@ class Px4Autopilot:
             self._event(time_s, "failsafe: offboard setpoints lost, descending to land")
         if self.failsafe or (self.main_mode == MAIN_AUTO and self.sub_mode == SUB_AUTO_LAND):
             return self._descend(state)
+        if self.main_mode == MAIN_AUTO and self.sub_mode in (SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER) and self._takeoff_alt_m is not None:
+            if self.sub_mode == SUB_AUTO_TAKEOFF and state.position_m[2] >= self._takeoff_alt_m - 0.1:
+                self.sub_mode = SUB_AUTO_LOITER
+            return self._hold_height(state, self._takeoff_alt_m)
         return self._hold_altitude(state)
+
+    def _hold_height(self, state: RigidBodyState, height_m: float) -> AttitudeSetpoint:
+        self._has_flown = self._has_flown or state.position_m[2] > 0.05
+        climb = min(max(1.0 * (height_m - state.position_m[2]), -1.0), 1.0)
+        return self._vertical(state, climb)
 
     def _vertical(self, state: RigidBodyState, climb_m_s: float) -> AttitudeSetpoint:
         # Level attitude at the held yaw; thrust from a velocity loop on the true state
@@ -223,8 +314,11 @@ class Px4Autopilot:
             return AttitudeSetpoint(quaternion_from_euler(0.0, 0.0, self._hold_yaw_rad), 0.0)
         return self._vertical(state, 0.0)
 
+    def _descending(self) -> bool:
+        return self.failsafe or (self.main_mode == MAIN_AUTO and self.sub_mode == SUB_AUTO_LAND)
+
     def _update_landed(self, time_s: float, state: RigidBodyState) -> None:
-        descending = self.failsafe or (self.main_mode == MAIN_AUTO and self.sub_mode == SUB_AUTO_LAND)
+        descending = self._descending()
         if state.on_ground:
             self.landed_state = LANDED_ON_GROUND
             if self._ground_since_s is None:

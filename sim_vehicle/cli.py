@@ -16,7 +16,8 @@ from flight.vehicle import bundled_vehicle_names, load_vehicle
 from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.mocap import MocapConfig
-from sim_vehicle.server import EmulatorConfig, EmulatorServer
+from flight.signing import load_signing_key
+from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
 
 __all__ = ["build_parser", "main"]
 
@@ -92,8 +93,41 @@ def build_parser() -> argparse.ArgumentParser:
                         help="COM_OF_LOSS_T: setpoint age that ends OFFBOARD and starts the land failsafe")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after this much simulated time (default: run until stopped)")
+    parser.add_argument("--autopilot", default="px4", choices=["px4", "ardupilot"],
+                        help="autopilot flavour: PX4 (OFFBOARD, normalized thrust) or ArduCopter (GUIDED_NOGPS, "
+                             "climb-rate thrust unless GUID_OPTIONS bit 3, GUID_TIMEOUT, streams only when asked)")
+    parser.add_argument("--signing-key", default=None, metavar="FILE",
+                        help="MAVLink 2 signing: sign everything, reject and count unsigned or wrongly signed packets "
+                             "(32 raw bytes, 64 hex digits or a passphrase)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="set an autopilot parameter at boot (repeatable), e.g. GUID_OPTIONS=8")
+    parser.add_argument("--estimator-delay", type=float, default=None, metavar="S",
+                        help="simulated time before the estimator converges and arming is allowed "
+                             "(default 0 for px4, 5 for ardupilot)")
+    parser.add_argument("--deny-arming", default="", metavar="REASON",
+                        help="fault injection: refuse every arm command with this pre-arm reason")
+    parser.add_argument("--deny-mode", default="", metavar="REASON",
+                        help="fault injection: refuse OFFBOARD / GUIDED(_NOGPS) with this reason")
+    parser.add_argument("--link-outage", type=_window, action="append", default=[], metavar="START:DURATION",
+                        help="fault injection: drop all traffic both ways in this simulated window (repeatable)")
+    parser.add_argument("--battery", type=int, default=95, metavar="PCT", help="battery charge reported in SYS_STATUS")
+    parser.add_argument("--mocap-to", default=None, metavar="HOST:PORT",
+                        help="send ATT_POS_MOCAP to this UDP address (a separate mocap system) instead of the vehicle link")
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return parser
+
+
+def _params(items: list[str]) -> tuple[tuple[str, float], ...]:
+    out = []
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out.append((name.strip().upper(), float(value)))
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ConfigError("--param", "param", f"expected NAME=VALUE, got '{item}'", "write e.g. --param GUID_OPTIONS=8")
+    return tuple(out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -103,6 +137,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         mode, host, port = parse_address(args.listen, source="--listen")
         vehicle = load_vehicle(args.vehicle)
+        # The hover-thrust parameter is what a user configured for the nominal frame,
+        # not the true mass's: the offboard side reads it and must still meet --mass.
+        nominal_hover = vehicle.hover_thrust
+        key = load_signing_key(args.signing_key) if args.signing_key else None
         if args.mass is not None:
             if not args.mass > 0:
                 raise ConfigError("--mass", "mass", f"must be > 0, got {args.mass}", "give the true mass in kg")
@@ -132,23 +170,41 @@ def main(argv: Sequence[str] | None = None) -> int:
             vehicle=vehicle,
             physics_rate_hz=args.physics_rate,
             mocap=mocap,
-            autopilot=AutopilotConfig(offboard_loss_timeout_s=args.setpoint_timeout),
+            autopilot=AutopilotConfig(
+                offboard_loss_timeout_s=args.setpoint_timeout,
+                hover_thrust=nominal_hover,
+                deny_arming=args.deny_arming,
+                deny_mode=args.deny_mode,
+                estimator_ready_s=args.estimator_delay if args.estimator_delay is not None
+                else (5.0 if args.autopilot == "ardupilot" else 0.0),
+                params=_params(args.param),
+            ),
+            flavour=args.autopilot,
+            signing_key=key,
+            link_outages=tuple(args.link_outage),
+            battery_pct=args.battery,
             seed=args.seed,
             start_position_m=args.start,
             start_yaw_rad=args.start_yaw,
         )
         config.steps_per_tick  # validates the rates  # noqa: B018
+        VehicleSim(config)  # validates the parameters  # noqa: B018
+        mocap_transport = None
+        if args.mocap_to is not None:
+            _, mhost, mport = parse_address(args.mocap_to, source="--mocap-to")
+            mocap_transport = UdpTransport.connect(mhost, mport)
     except (ConfigError, ValueError) as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     try:
-        transport = UdpTransport.listen(host, port, keep_first_peer=True)
+        # With signing, the first correctly signed packet picks the peer (the server locks it).
+        transport = UdpTransport.listen(host, port, keep_first_peer=key is None)
     except OSError as exc:
         print(f"sim-vehicle: error: cannot listen on {args.listen}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     server = EmulatorServer(
         transport, config, lockstep=args.lockstep, speed=speed,
-        lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration,
+        lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration, mocap_transport=mocap_transport,
     )
 
     def stop(signum: int, frame: FrameType | None) -> None:
@@ -161,13 +217,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     bound_host, bound_port = transport.local_address
     print(f"sim-vehicle listening on {bound_host}:{bound_port} ({'lockstep' if args.lockstep else 'real time'}, "
-          f"vehicle {vehicle.name}, {vehicle.mass_kg} kg)", flush=True)
+          f"vehicle {vehicle.name}, {vehicle.mass_kg} kg, autopilot {args.autopilot}"
+          f"{', signed' if key else ''})", flush=True)
     del mode
     try:
         stats = server.run()
     finally:
         transport.close()
     print(f"sim-vehicle stopped at t={server.sim.time_s:.3f} s: {stats.ticks} ticks, {stats.poses_sent} poses, "
-          f"{stats.packets_received} packets in, {stats.bad_packets} bad, {stats.lockstep_timeouts} lockstep timeouts",
-          flush=True)
+          f"{stats.packets_received} packets in, {stats.bad_packets} bad, {stats.lockstep_timeouts} lockstep timeouts, "
+          f"{stats.unsigned_rejected} unsigned rejected, {stats.bad_signatures} wrongly signed, "
+          f"{stats.vision_received} vision poses in", flush=True)
+    ap, state = server.sim.autopilot, server.sim.state
+    print(f"sim-vehicle final state: {'armed' if ap.armed else 'disarmed'}, "
+          f"{'on the ground' if state.on_ground else 'in the air'}, z={state.position_m[2]:.3f} m, "
+          f"max z={server.max_height_m:.3f} m, custom_mode {ap.custom_mode}", flush=True)
+    for t, text in ap.events:
+        print(f"sim-vehicle event t={t:.3f} {text}", flush=True)
     return 0

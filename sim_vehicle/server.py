@@ -16,6 +16,20 @@ no I/O: :meth:`VehicleSim.tick` advances it by one communication period.
   so its failsafes still run.
 
 Outgoing packets of one tick leave in one datagram, as PX4 batches them.
+
+Parity with a real autopilot (``--autopilot px4`` default, or ``ardupilot``):
+MAV_CMD_SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM change the telemetry
+rates (ArduPilot streams only HEARTBEAT until asked; it refuses ODOMETRY);
+MAV_CMD_REQUEST_MESSAGE answers AUTOPILOT_VERSION (and 520 too); the
+parameter protocol (PARAM_REQUEST_READ/LIST, PARAM_SET) serves the
+autopilot's parameters; SET_MODE (11) works like DO_SET_MODE; STATUSTEXT
+explains refusals; SYS_STATUS carries the PREARM_CHECK health bit.
+
+With a signing key every outgoing packet is signed and every unsigned or
+wrongly signed incoming packet is rejected and counted; the emulator then
+locks onto the first peer whose packet is correctly signed, so an unsigned
+stranger cannot take the one peer slot.  Scheduled link outages drop all
+traffic both ways (fault injection for link-loss tests).
 """
 
 from __future__ import annotations
@@ -30,13 +44,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flight.errors import LinkTimeout
 from flight.frames import (
     enu_to_ned,
+    euler_from_quaternion,
     quaternion_enu_flu_to_ned_frd,
     quaternion_ned_frd_to_enu_flu,
 )
 from flight.link import split_frames
+from flight.signing import configure_signing
 from flight.transport import UdpTransport
 from flight.vehicle import VehicleProfile
-from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
+from sim_vehicle.ardupilot import ArduCopterAutopilot
+from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
 from sim_vehicle.mocap import MocapConfig, MocapModel
 
@@ -45,9 +62,17 @@ __all__ = ["EmulatorConfig", "EmulatorServer", "EmulatorStats", "VehicleSim"]
 log = logging.getLogger(__name__)
 
 _MAV_TYPE_QUADROTOR = 2
-_MAV_AUTOPILOT_PX4 = 12
 # SYS_STATUS sensor bits: gyro, accel, mag, baro, vision position, attitude, z, xy control, motors, prearm.
-_SENSORS = 1 | 2 | 4 | 8 | 128 | 1024 | 2048 | 4096 | 32768 | 268435456
+_PREARM = 268435456
+_SENSORS = 1 | 2 | 4 | 8 | 128 | 1024 | 2048 | 4096 | 32768 | _PREARM
+_MESSAGE_IDS = {"HEARTBEAT": 0, "SYS_STATUS": 1, "ATTITUDE": 30, "ATTITUDE_QUATERNION": 31, "LOCAL_POSITION_NED": 32,
+                "BATTERY_STATUS": 147, "EXTENDED_SYS_STATE": 245, "ODOMETRY": 331}
+_MESSAGE_NAMES = {v: k for k, v in _MESSAGE_IDS.items()}
+# REQUEST_DATA_STREAM (ArduPilot's stream groups, MAVProxy asks for them) -> our messages.
+_DATA_STREAMS = {0: ("SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSITION_NED"), 1: ("SYS_STATUS",),
+                 2: ("SYS_STATUS", "EXTENDED_SYS_STATE"), 6: ("LOCAL_POSITION_NED",), 10: ("ATTITUDE",)}
+# AUTOPILOT_VERSION capabilities: PARAM_FLOAT 2, COMMAND_INT 8, SET_ATTITUDE_TARGET 64, MAVLINK2 8192.
+_CAPABILITIES = 2 | 8 | 64 | 8192
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +115,17 @@ class EmulatorConfig:
     )
     system_id: int = 1
     component_id: int = 1
+    flavour: str = "px4"
+    signing_key: bytes | None = None
+    link_outages: tuple[tuple[float, float], ...] = ()
+    battery_pct: int = 95
+
+    @property
+    def streams(self) -> tuple[tuple[str, float], ...]:
+        """The telemetry streamed before anyone asks: PX4's onboard defaults; ArduPilot only HEARTBEAT."""
+        if self.flavour == "ardupilot":
+            return (("HEARTBEAT", 1.0),)
+        return self.telemetry_rates_hz
 
     @property
     def steps_per_tick(self) -> int:
@@ -121,6 +157,10 @@ class EmulatorStats:
     bad_packets: int = 0
     foreign_packets: int = 0
     poses_sent: int = 0
+    unsigned_rejected: int = 0
+    bad_signatures: int = 0
+    vision_received: int = 0
+    outage_dropped: int = 0
 
 
 class VehicleSim:
@@ -132,7 +172,8 @@ class VehicleSim:
         self._steps = config.steps_per_tick
         self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz)
         self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
-        self.autopilot = Px4Autopilot(config.vehicle, config.autopilot)
+        flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
+        self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
         self.tick_index = 0
 
@@ -177,6 +218,7 @@ class EmulatorServer:
         speed: float | None = 1.0,
         lockstep_timeout_s: float = 0.5,
         duration_s: float | None = None,
+        mocap_transport: UdpTransport | None = None,
     ) -> None:
         self.sim = VehicleSim(config)
         self.config = config
@@ -187,13 +229,20 @@ class EmulatorServer:
         self._duration_s = duration_s
         self._mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._mav.robust_parsing = True
+        if config.signing_key is not None:
+            # PX4 accepts an unsigned HEARTBEAT; everything else must be signed.
+            configure_signing(self._mav, config.signing_key, allow_unsigned=lambda mav, msg_id: msg_id == 0)
+        self._peer_locked = config.signing_key is None
+        self._mocap_transport = mocap_transport
+        self._mocap_mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=197)
         self._outbox: list[bytes] = []
-        self._next_send: dict[str, float] = {name: 0.0 for name, _ in config.telemetry_rates_hz}
-        self._periods = {name: 1.0 / rate for name, rate in config.telemetry_rates_hz}
+        self._next_send: dict[str, float] = {name: 0.0 for name, _ in config.streams}
+        self._periods = {name: 1.0 / rate for name, rate in config.streams}
         self._awaiting_ns: int | None = None
         self._peer_silent = False
         self.stats = EmulatorStats()
         self.stop_requested = False
+        self.max_height_m = 0.0
 
     # ------------------------------------------------------------------ packets
     def _queue(self, msg: object) -> None:
@@ -201,19 +250,43 @@ class EmulatorServer:
 
     def _flush(self) -> None:
         if self._outbox:
-            self._transport.send(b"".join(self._outbox))
+            if self._in_outage():
+                self.stats.outage_dropped += len(self._outbox)
+            else:
+                self._transport.send(b"".join(self._outbox))
             self._outbox.clear()
+
+    def _in_outage(self) -> bool:
+        t = self.sim.time_s
+        return any(start <= t < start + duration for start, duration in self.config.link_outages)
 
     def _handle_datagram(self, data: bytes) -> bool:
         """Apply every packet of a datagram; True if it held the awaited tick reply."""
+        if self._in_outage():
+            self.stats.outage_dropped += 1
+            return False
         frames, garbage = split_frames(data)
         self.stats.bad_packets += garbage
         messages = []
+        signing = self._mav.signing
         for frame in frames:
             try:
                 messages.append(self._mav.decode(frame))
             except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
+                # pymavlink counts a wrong signature in both badsig_count and reject_count.
+                if signing.secret_key is not None and signing.reject_count > (
+                        self.stats.unsigned_rejected + self.stats.bad_signatures):
+                    self.stats.unsigned_rejected = signing.reject_count - signing.badsig_count
+                    self.stats.bad_signatures = signing.badsig_count
+                    continue
                 self.stats.bad_packets += 1
+        if not self._peer_locked:
+            # Signing: the first correctly signed packet chooses the peer.
+            if any(m.get_signed() for m in messages):  # type: ignore[attr-defined]  # verified, or decode raised
+                self._transport.lock_peer()
+                self._peer_locked = True
+            else:
+                return False
         replied = False
         sim = self.sim
         now = sim.time_s
@@ -241,21 +314,117 @@ class EmulatorServer:
                     self.stats.foreign_packets += 1
                     continue
                 params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)  # type: ignore[attr-defined]
-                result = sim.autopilot.on_command(now, m.command, params)  # type: ignore[attr-defined]
+                result = self._command(now, m.command, params)  # type: ignore[attr-defined]
                 self._queue(self._mav.command_ack_encode(m.command, result))  # type: ignore[attr-defined]
+                if m.command in (512, 520) and result == 0 and (m.command == 520 or int(params[0]) == 148):  # type: ignore[attr-defined]
+                    self._queue_autopilot_version()
+            elif msg_id in (20, 21, 23):  # PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET
+                if m.target_system in (0, own):  # type: ignore[attr-defined]
+                    self._param_request(msg_id, m)
+            elif msg_id == 11:  # SET_MODE (MAVProxy on ArduPilot, older tools)
+                if m.target_system in (0, own) and m.base_mode & 1:  # type: ignore[attr-defined]
+                    self._set_mode_message(now, m.custom_mode)  # type: ignore[attr-defined]
+            elif msg_id == 66:  # REQUEST_DATA_STREAM
+                if m.target_system in (0, own):  # type: ignore[attr-defined]
+                    rate = m.req_message_rate if m.start_stop else 0  # type: ignore[attr-defined]
+                    for name in _DATA_STREAMS.get(m.req_stream_id, ()):  # type: ignore[attr-defined]
+                        self._set_rate(name, float(rate))
+            elif msg_id in (102, 331):  # VISION_POSITION_ESTIMATE, ODOMETRY into the estimator
+                self.stats.vision_received += 1
+        self._queue_statustexts()
         return replied
+
+    def _queue_statustexts(self) -> None:
+        texts = self.sim.autopilot.statustexts
+        for severity, text in texts:
+            self._queue(self._mav.statustext_encode(severity, text.encode()[:50]))
+        texts.clear()
+
+    def _command(self, now: float, command: int, params: tuple[float, ...]) -> int:
+        if command == 511:  # MAV_CMD_SET_MESSAGE_INTERVAL
+            name = _MESSAGE_NAMES.get(int(params[0]))
+            if name is None:
+                return MAV_RESULT["UNSUPPORTED"]
+            if name == "ODOMETRY" and self.config.flavour == "ardupilot":
+                return MAV_RESULT["DENIED"]  # as ArduCopter does: ODOMETRY is input only
+            interval_us = params[1]
+            if interval_us == 0:
+                rate = dict(self.config.streams).get(name, 0.0)
+            else:
+                rate = 0.0 if interval_us < 0 else 1e6 / interval_us
+            self._set_rate(name, rate)
+            return MAV_RESULT["ACCEPTED"]
+        if command in (512, 520):  # REQUEST_MESSAGE, REQUEST_AUTOPILOT_CAPABILITIES
+            if command == 520 or int(params[0]) == 148:
+                return MAV_RESULT["ACCEPTED"]
+            return MAV_RESULT["UNSUPPORTED"]
+        return self.sim.autopilot.on_command(now, command, params)
+
+    def _set_rate(self, name: str, rate_hz: float) -> None:
+        if rate_hz <= 0:
+            self._periods.pop(name, None)
+            self._next_send.pop(name, None)
+            return
+        # Telemetry leaves with the ticks: no faster than the tick rate.
+        self._periods[name] = max(1.0 / rate_hz, self.config.tick_s)
+        self._next_send.setdefault(name, self.sim.time_s)
+
+    def _set_mode_message(self, now: float, custom_mode: int) -> None:
+        ap = self.sim.autopilot
+        if isinstance(ap, ArduCopterAutopilot):
+            ap.set_mode_number(now, custom_mode)
+        else:
+            ap.on_command(now, 176, (1.0, float((custom_mode >> 16) & 0xFF), float((custom_mode >> 24) & 0xFF)))
+
+    def _queue_autopilot_version(self) -> None:
+        self._queue(self._mav.autopilot_version_encode(
+            _CAPABILITIES, 0x010F0000, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, self.config.system_id, b"\0" * 18))
+
+    def _param_request(self, msg_id: int, m: object) -> None:
+        ap = self.sim.autopilot
+        names = list(ap.params)
+        if msg_id == 21:
+            for name in names:
+                self._queue_param(name)
+            return
+        name = str(m.param_id)  # type: ignore[attr-defined]
+        if msg_id == 20 and m.param_index >= 0:  # type: ignore[attr-defined]
+            if m.param_index < len(names):  # type: ignore[attr-defined]
+                self._queue_param(names[m.param_index])  # type: ignore[attr-defined]
+            return
+        if msg_id == 23:
+            ap.set_param(name, m.param_value)  # type: ignore[attr-defined]
+            if name == "COM_OF_LOSS_T":
+                pass  # read live by the autopilot
+        if name in ap.params:
+            self._queue_param(name)
+        # An unknown name gets no answer, as PX4 and ArduPilot do: the requester times out.
+
+    def _queue_param(self, name: str) -> None:
+        ap = self.sim.autopilot
+        names = list(ap.params)
+        self._queue(self._mav.param_value_encode(name.encode(), ap.params[name], ap.param_types[name],
+                                                 len(names), names.index(name)))
 
     def _queue_tick_messages(self) -> None:
         sim = self.sim
         t = sim.time_s
+        mocap_out: list[bytes] = []
         for pose in sim.mocap.due(t):
             x, y, z = enu_to_ned(pose.position_m)
-            self._queue(
-                self._mav.att_pos_mocap_encode(
-                    int(round(pose.capture_time_s * 1e6)), quaternion_enu_flu_to_ned_frd(pose.attitude), x, y, z
-                )
+            msg = self._mav.att_pos_mocap_encode(
+                int(round(pose.capture_time_s * 1e6)), quaternion_enu_flu_to_ned_frd(pose.attitude), x, y, z
             )
+            if self._mocap_transport is None:
+                self._queue(msg)
+            else:
+                mocap_out.append(bytes(msg.pack(self._mocap_mav)))
             self.stats.poses_sent += 1
+        if mocap_out and self._mocap_transport is not None:
+            # A separate mocap system: its own port, sent before the tick that follows it.
+            self._mocap_transport.send(b"".join(mocap_out))
+        if sim.autopilot.statustexts:
+            self._queue_statustexts()
         for name, next_t in self._next_send.items():
             if t + 1e-9 >= next_t:
                 self._next_send[name] = next_t + self._periods[name]
@@ -266,9 +435,24 @@ class EmulatorServer:
         mav = self._mav
         boot_ms = int(t * 1000.0)
         if name == "HEARTBEAT":
-            self._queue(mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_PX4, ap.base_mode, ap.custom_mode, ap.system_status))
+            self._queue(mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, ap.mav_autopilot, ap.base_mode, ap.custom_mode, ap.system_status))
         elif name == "SYS_STATUS":
-            self._queue(mav.sys_status_encode(_SENSORS, _SENSORS, _SENSORS, 250, 16200, -1, 95, 0, 0, 0, 0, 0, 0))
+            health = _SENSORS if ap.armable(t) else _SENSORS & ~_PREARM
+            self._queue(mav.sys_status_encode(_SENSORS, _SENSORS, health, 250, 16200, -1, self.config.battery_pct, 0, 0, 0, 0, 0, 0))
+        elif name == "ATTITUDE":
+            roll, pitch, yaw = euler_from_quaternion(quaternion_enu_flu_to_ned_frd(s.attitude))
+            p, q_, r = s.angular_velocity_rad_s
+            self._queue(mav.attitude_encode(boot_ms, roll, pitch, yaw, p, -q_, -r))
+        elif name == "BATTERY_STATUS":
+            self._queue(mav.battery_status_encode(0, 1, 1, 32767, [4050, 4050, 4050, 4050] + [65535] * 6, -1, -1, -1,
+                                                  self.config.battery_pct))
+        elif name == "ODOMETRY":
+            x, y, z = enu_to_ned(s.position_m)
+            vx, vy, vz = enu_to_ned(s.velocity_m_s)
+            p, q_, r = s.angular_velocity_rad_s
+            nan_cov = [float("nan")] + [0.0] * 20
+            self._queue(mav.odometry_encode(int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(s.attitude),
+                                            vx, vy, vz, p, -q_, -r, nan_cov, nan_cov, 0, 8, 100))
         elif name == "EXTENDED_SYS_STATE":
             self._queue(mav.extended_sys_state_encode(0, ap.landed_state))
         elif name == "ATTITUDE_QUATERNION":
@@ -290,7 +474,8 @@ class EmulatorServer:
             except LinkTimeout:
                 continue
             self._handle_datagram(data)
-            break
+            if self._peer_locked:
+                break
         wall_start = time.monotonic()
         sim = self.sim
         tick_s = self.config.tick_s
@@ -299,8 +484,14 @@ class EmulatorServer:
                 break
             sim.tick()
             self.stats.ticks += 1
+            z = sim.state.position_m[2]
+            if z > self.max_height_m:
+                self.max_height_m = z
             self._queue_tick_messages()
-            if self._lockstep:
+            if self._lockstep and self._in_outage():
+                self._outbox.clear()  # the radio is out: nothing leaves, nothing is awaited
+                self._drain_outage()
+            elif self._lockstep:
                 self._awaiting_ns = int(round(sim.time_s * 1e9))
                 self._queue(self._mav.timesync_encode(0, self._awaiting_ns))
                 self._flush()
@@ -312,6 +503,14 @@ class EmulatorServer:
                 self._flush()
         self._flush()
         return self.stats
+
+    def _drain_outage(self) -> None:
+        while True:
+            try:
+                self._transport.receive(0.0)
+            except LinkTimeout:
+                return
+            self.stats.outage_dropped += 1
 
     def _serve_until(self, deadline: float) -> None:
         while True:
