@@ -19,7 +19,7 @@ import select
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -36,8 +36,13 @@ from flight.frames import (
 )
 from flight.signing import configure_signing
 from flight.transport import Transport
+from flight.wire import BadFrame, FrameCodec
 
 __all__ = [
+    "MAV_CMD_COMPONENT_ARM_DISARM",
+    "MAV_CMD_DO_SET_MODE",
+    "MAV_CMD_REQUEST_MESSAGE",
+    "MAV_CMD_SET_MESSAGE_INTERVAL",
     "AttitudeReport",
     "CommandAck",
     "Event",
@@ -53,10 +58,6 @@ __all__ = [
     "TickRequest",
     "TlogWriter",
     "split_frames",
-    "MAV_CMD_COMPONENT_ARM_DISARM",
-    "MAV_CMD_DO_SET_MODE",
-    "MAV_CMD_SET_MESSAGE_INTERVAL",
-    "MAV_CMD_REQUEST_MESSAGE",
 ]
 
 MAV_CMD_DO_SET_MODE = 176
@@ -307,6 +308,8 @@ class MavlinkLink:
         self._transport = transport
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
+        # The per-tick packets bypass pymavlink's message objects (see flight.wire).
+        self._codec = FrameCodec(self._mav, (138, 111, 82))
         self._signing = signing_key is not None
         if signing_key is not None:
             configure_signing(self._mav, signing_key)
@@ -339,7 +342,20 @@ class MavlinkLink:
         stats.bad_packets += garbage
         events: list[Event] = []
         decode = self._mav.decode
+        # With signing on every frame goes through pymavlink, which checks signatures.
+        fast = None if self._signing else self._codec.unpack
         for frame in frames:
+            if fast is not None:
+                try:
+                    hot = fast(frame)
+                except BadFrame:
+                    stats.bad_packets += 1
+                    continue
+                if hot is not None:
+                    event = self._translate_hot(hot, frame)
+                    if event is not None:
+                        events.append(event)
+                    continue
             try:
                 msg = decode(frame)
             except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
@@ -419,6 +435,22 @@ class MavlinkLink:
             return None
         return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined, arg-type]
 
+    def _translate_hot(self, hot: tuple[int, int, int, tuple[Any, ...]], frame: bytearray) -> Event | None:
+        """The per-tick packets from :mod:`flight.wire` (ATT_POS_MOCAP, TIMESYNC) as events."""
+        stats = self.stats
+        stats.packets_received += 1
+        if self._tlog is not None:
+            self._tlog.write(bytes(frame))
+        msg_id, src_system, _, v = hot
+        if self.target_system and src_system != self.target_system:
+            stats.foreign_packets += 1
+            return None
+        if msg_id == 138:  # ATT_POS_MOCAP: time_usec, q[4], x, y, z, covariance[21] (NED)
+            return MocapPose(v[0] * 1e-6, (v[6], v[5], -v[7]), quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
+        if v[0] == 0:  # TIMESYNC request: tc1, ts1
+            return TickRequest(int(v[1]))
+        return None
+
     def _translate(self, msg: object) -> Event | None:
         stats = self.stats
         msg_id = msg.get_msgId()  # type: ignore[attr-defined]  # BAD_DATA -1, UNKNOWN -2; .id is 0 on both
@@ -478,7 +510,12 @@ class MavlinkLink:
 
     # --------------------------------------------------------------------- send
     def _queue(self, msg: object) -> None:
-        packet = bytes(msg.pack(self._mav))  # type: ignore[attr-defined]
+        mav = self._mav
+        packet = bytes(msg.pack(mav))  # type: ignore[attr-defined]
+        mav.seq = (mav.seq + 1) % 256  # pack() leaves the sequence alone (mav.send() would advance it)
+        self._queue_packet(packet)
+
+    def _queue_packet(self, packet: bytes) -> None:
         self._outbox.append(packet)
         if self._tlog is not None:
             self._tlog.write(packet)
@@ -501,6 +538,11 @@ class MavlinkLink:
         quaternion MAVLink specifies.
         """
         q = quaternion_enu_flu_to_ned_frd(quaternion_from_euler(roll_rad, pitch_rad, yaw_rad))
+        packet = self._codec.pack(82, int(time_s * 1000.0) & 0xFFFFFFFF, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, thrust,
+                                  self.target_system, self.target_component, _TYPE_MASK_ATTITUDE_THRUST)
+        if packet is not None:
+            self._queue_packet(packet)
+            return
         self._queue(
             self._mav.set_attitude_target_encode(
                 int(time_s * 1000.0) & 0xFFFFFFFF,
@@ -559,7 +601,11 @@ class MavlinkLink:
 
     def queue_tick_reply(self, time_ns: int) -> None:
         """Answer a TIMESYNC request (our clock is the vehicle's in lockstep)."""
-        self._queue(self._mav.timesync_encode(time_ns, time_ns))
+        packet = self._codec.pack(111, time_ns, time_ns)
+        if packet is not None:
+            self._queue_packet(packet)
+        else:
+            self._queue(self._mav.timesync_encode(time_ns, time_ns))
 
     def close(self) -> None:
         """Close the transport (and the pose transport)."""

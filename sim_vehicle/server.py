@@ -37,6 +37,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -52,6 +53,7 @@ from flight.link import split_frames
 from flight.signing import configure_signing
 from flight.transport import UdpTransport
 from flight.vehicle import VehicleProfile
+from flight.wire import FrameCodec
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
@@ -229,6 +231,14 @@ class EmulatorServer:
         self._duration_s = duration_s
         self._mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._mav.robust_parsing = True
+        self._codec = FrameCodec(self._mav, (82, 111, 138))
+        # ATT_POS_MOCAP carries the mocap model's own noise as its covariance (upper
+        # triangle of the 6x6 pose covariance, row-major: x, y, z, roll, pitch, yaw).
+        pv, av = config.mocap.position_noise_m ** 2, config.mocap.attitude_noise_rad ** 2
+        covariance = [0.0] * 21
+        for index, variance in zip((0, 6, 11, 15, 18, 20), (pv, pv, pv, av, av, av)):
+            covariance[index] = variance
+        self._mocap_covariance = tuple(covariance)
         if config.signing_key is not None:
             # PX4 accepts an unsigned HEARTBEAT; everything else must be signed.
             configure_signing(self._mav, config.signing_key, allow_unsigned=lambda mav, msg_id: msg_id == 0)
@@ -246,7 +256,17 @@ class EmulatorServer:
 
     # ------------------------------------------------------------------ packets
     def _queue(self, msg: object) -> None:
-        self._outbox.append(bytes(msg.pack(self._mav)))  # type: ignore[attr-defined]
+        mav = self._mav
+        self._outbox.append(bytes(msg.pack(mav)))  # type: ignore[attr-defined]
+        mav.seq = (mav.seq + 1) % 256  # pack() leaves the sequence alone (mav.send() would advance it)
+
+    def _queue_fast(self, msg_id: int, *values: Any) -> bool:
+        """Queue a per-tick packet through :mod:`flight.wire`; False when signing needs pymavlink."""
+        packet = self._codec.pack(msg_id, *values)
+        if packet is None:
+            return False
+        self._outbox.append(packet)
+        return True
 
     def _flush(self) -> None:
         if self._outbox:
@@ -260,6 +280,24 @@ class EmulatorServer:
         t = self.sim.time_s
         return any(start <= t < start + duration for start, duration in self.config.link_outages)
 
+    def _handle_hot(self, hot: tuple[int, int, int, tuple[Any, ...]], now: float, own: int) -> bool:
+        """SET_ATTITUDE_TARGET or TIMESYNC as tuples; True if it was the awaited tick reply."""
+        self.stats.packets_received += 1
+        msg_id, _, _, v = hot
+        if msg_id == 82:  # time_boot_ms, q[4], body rates[3], thrust, target system, component, type_mask
+            if v[9] not in (0, own):
+                self.stats.foreign_packets += 1
+                return False
+            q = (v[1], v[2], v[3], v[4])
+            self.sim.autopilot.on_attitude_target(now, v[11], quaternion_ned_frd_to_enu_flu(q) if any(q) else (0.0, 0.0, 0.0, 0.0), v[8])
+            return False
+        if msg_id == 111:  # tc1, ts1
+            if v[0] != 0:
+                return self._awaiting_ns is not None and v[1] == self._awaiting_ns
+            self._queue(self._mav.timesync_encode(int(now * 1e9), v[1]))  # a peer's own request: answer like PX4
+            return False
+        return False
+
     def _handle_datagram(self, data: bytes) -> bool:
         """Apply every packet of a datagram; True if it held the awaited tick reply."""
         if self._in_outage():
@@ -267,10 +305,18 @@ class EmulatorServer:
             return False
         frames, garbage = split_frames(data)
         self.stats.bad_packets += garbage
-        messages = []
+        messages: list[Any] = []
         signing = self._mav.signing
+        # Unsigned links take the tuple fast path for the per-tick packets (flight.wire);
+        # with a key every frame goes through pymavlink, which checks the signature.
+        fast = self._codec.unpack if signing.secret_key is None else None
         for frame in frames:
             try:
+                if fast is not None:
+                    hot = fast(frame)
+                    if hot is not None:
+                        messages.append(hot)
+                        continue
                 messages.append(self._mav.decode(frame))
             except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
                 # pymavlink counts a wrong signature in both badsig_count and reject_count.
@@ -292,6 +338,9 @@ class EmulatorServer:
         now = sim.time_s
         own = self.config.system_id
         for msg in messages:
+            if isinstance(msg, tuple):
+                replied = self._handle_hot(msg, now, own) or replied
+                continue
             msg_id = msg.get_msgId()
             if msg_id < 0:
                 self.stats.bad_packets += 1
@@ -412,13 +461,15 @@ class EmulatorServer:
         mocap_out: list[bytes] = []
         for pose in sim.mocap.due(t):
             x, y, z = enu_to_ned(pose.position_m)
-            msg = self._mav.att_pos_mocap_encode(
-                int(round(pose.capture_time_s * 1e6)), quaternion_enu_flu_to_ned_frd(pose.attitude), x, y, z
-            )
+            stamp = int(round(pose.capture_time_s * 1e6))
+            q = quaternion_enu_flu_to_ned_frd(pose.attitude)
             if self._mocap_transport is None:
-                self._queue(msg)
+                if not self._queue_fast(138, stamp, *q, x, y, z, *self._mocap_covariance):
+                    self._queue(self._mav.att_pos_mocap_encode(stamp, q, x, y, z, self._mocap_covariance))
             else:
+                msg = self._mocap_mav.att_pos_mocap_encode(stamp, q, x, y, z, self._mocap_covariance)
                 mocap_out.append(bytes(msg.pack(self._mocap_mav)))
+                self._mocap_mav.seq = (self._mocap_mav.seq + 1) % 256
             self.stats.poses_sent += 1
         if mocap_out and self._mocap_transport is not None:
             # A separate mocap system: its own port, sent before the tick that follows it.
@@ -485,15 +536,15 @@ class EmulatorServer:
             sim.tick()
             self.stats.ticks += 1
             z = sim.state.position_m[2]
-            if z > self.max_height_m:
-                self.max_height_m = z
+            self.max_height_m = max(self.max_height_m, z)
             self._queue_tick_messages()
             if self._lockstep and self._in_outage():
                 self._outbox.clear()  # the radio is out: nothing leaves, nothing is awaited
                 self._drain_outage()
             elif self._lockstep:
                 self._awaiting_ns = int(round(sim.time_s * 1e9))
-                self._queue(self._mav.timesync_encode(0, self._awaiting_ns))
+                if not self._queue_fast(111, 0, self._awaiting_ns):
+                    self._queue(self._mav.timesync_encode(0, self._awaiting_ns))
                 self._flush()
                 self._await_reply(wall_start, tick_s)
             else:
