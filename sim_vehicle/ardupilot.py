@@ -29,7 +29,6 @@ import math
 from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_euler
 from flight.vehicle import GRAVITY_M_S2
 from sim_vehicle.autopilot import (
-    LANDED_ON_GROUND,
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
     MAV_RESULT,
@@ -37,7 +36,7 @@ from sim_vehicle.autopilot import (
 )
 from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
 
-__all__ = ["ArduCopterAutopilot", "STABILIZE", "GUIDED", "LAND", "GUIDED_NOGPS"]
+__all__ = ["GUIDED", "GUIDED_NOGPS", "LAND", "STABILIZE", "ArduCopterAutopilot"]
 
 STABILIZE, ALT_HOLD, GUIDED, LOITER, LAND, GUIDED_NOGPS = 0, 2, 4, 5, 9, 20
 _MODES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GUIDED: "GUIDED", LOITER: "LOITER", LAND: "LAND",
@@ -151,20 +150,9 @@ class ArduCopterAutopilot(Px4Autopilot):
                 self._say(3, f"PreArm: {reason}")
                 self._event(time_s, f"arming denied: {reason}")
                 return MAV_RESULT["FAILED"]
-            self.armed, self.failsafe = True, False
-            self._armed_time_s = time_s
-            self._has_flown = False
-            self._ground_since_s = None
-            self._event(time_s, "armed")
-            return MAV_RESULT["ACCEPTED"]
+            return self._arm(time_s)
         if arm == 0.0:
-            if not self.armed:
-                return MAV_RESULT["ACCEPTED"]
-            if self.landed_state != LANDED_ON_GROUND and not force:
-                self._event(time_s, "disarm denied: not landed")
-                return MAV_RESULT["FAILED"]
-            self._disarm(time_s, "disarmed by command")
-            return MAV_RESULT["ACCEPTED"]
+            return self._disarm_command(time_s, force, refused=MAV_RESULT["FAILED"])
         return MAV_RESULT["DENIED"]
 
     # ----------------------------------------------------------------- control

@@ -36,7 +36,7 @@ from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_eul
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
 
-__all__ = ["AutopilotConfig", "Px4Autopilot", "MAV_RESULT", "MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32"]
+__all__ = ["MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32", "MAV_RESULT", "AutopilotConfig", "Px4Autopilot"]
 
 MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 
@@ -227,21 +227,29 @@ class Px4Autopilot:
                 self._event(time_s, "arming denied: no offboard signal")
                 self._say(3, "Arming denied: no offboard signal")
                 return MAV_RESULT["TEMPORARILY_REJECTED"]
-            self.armed, self.failsafe = True, False
-            self._armed_time_s = time_s
-            self._has_flown = False
-            self._ground_since_s = None
-            self._event(time_s, "armed")
-            return MAV_RESULT["ACCEPTED"]
+            return self._arm(time_s)
         if arm == 0.0:
-            if not self.armed:
-                return MAV_RESULT["ACCEPTED"]
-            if self.landed_state != LANDED_ON_GROUND and not force:
-                self._event(time_s, "disarm denied: not landed")
-                return MAV_RESULT["TEMPORARILY_REJECTED"]
-            self._disarm(time_s, "disarmed by command")
-            return MAV_RESULT["ACCEPTED"]
+            return self._disarm_command(time_s, force, refused=MAV_RESULT["TEMPORARILY_REJECTED"])
         return MAV_RESULT["DENIED"]
+
+    def _arm(self, time_s: float) -> int:
+        """Arm now (every check has passed); returns ACCEPTED."""
+        self.armed, self.failsafe = True, False
+        self._armed_time_s = time_s
+        self._has_flown = False
+        self._ground_since_s = None
+        self._event(time_s, "armed")
+        return MAV_RESULT["ACCEPTED"]
+
+    def _disarm_command(self, time_s: float, force: bool, *, refused: int) -> int:
+        """A disarm request: refused in the air unless forced (``refused`` is the autopilot's result)."""
+        if not self.armed:
+            return MAV_RESULT["ACCEPTED"]
+        if self.landed_state != LANDED_ON_GROUND and not force:
+            self._event(time_s, "disarm denied: not landed")
+            return refused
+        self._disarm(time_s, "disarmed by command")
+        return MAV_RESULT["ACCEPTED"]
 
     def _set_mode(self, time_s: float, params: tuple[float, ...]) -> int:
         base, main, sub = int(params[0]), int(params[1]), int(params[2])

@@ -26,6 +26,7 @@ from typing import Any
 
 import pytest
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
 
 from flight.mission import load_mission
 from flight.runner import RunOptions, fly
@@ -245,7 +246,9 @@ def test_that_signing_rejects_unsigned_strangers_and_flies_signed(tmp_path: Path
     with emulator("--lockstep", "--speed", "max", "--signing-key", str(key)) as (address, out):
         host, port = address.rsplit(":", 1)
         attacker = mavutil.mavlink_connection(f"udpout:{host}:{port}", source_system=1, source_component=191, dialect="common")
-        attacker.mav = type(attacker.mav)(attacker, srcSystem=1, srcComponent=191)
+        # MAVLink 2 explicitly: mavutil picks MAVLink 1 unless MAVLINK20 happens to be set in the
+        # environment, and a MAVLink 1 packet cannot carry the (wrong) signature this test needs.
+        attacker.mav = mavlink2.MAVLink(attacker, srcSystem=1, srcComponent=191)
         for _ in range(3):
             attacker.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm, unsigned
             attacker.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.9)
