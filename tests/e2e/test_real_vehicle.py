@@ -311,11 +311,21 @@ def test_that_the_autopilot_pose_source_flies_on_local_position(tmp_path: Path, 
     assert "setup: MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED at 100 Hz: ACCEPTED" in events(summary)
 
 
+def _mavproxy_script() -> str:
+    """MAVProxy's entry script in this environment (a declared test dependency), PATH or not."""
+    import sysconfig
+
+    script = Path(sysconfig.get_path("scripts")) / "mavproxy.py"
+    found = script if script.is_file() else shutil.which("mavproxy.py")
+    assert found, "MAVProxy is missing: install the test extras (pip install '.[test]')"
+    return str(found)
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(shutil.which("mavproxy.py") is None, reason="MAVProxy is a test dependency (pip install '.[test]')")
-@pytest.mark.xfail(reason="work in progress: MAVProxy connects but arm/takeoff through its stdin is not yet confirmed", strict=False)
 def test_that_mavproxy_arms_the_ardupilot_emulator_and_climbs(tmp_path: Path) -> None:
     # Fixture: the emulator in real time; MAVProxy (a tool we did not write) connects and forwards to us.
+    # MAVProxy reads its console commands from stdin only in interactive mode (--non-interactive
+    # ignores them), so it runs interactive with a pipe for stdin.
     import socket
 
     watch = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -324,7 +334,7 @@ def test_that_mavproxy_arms_the_ardupilot_emulator_and_climbs(tmp_path: Path) ->
     watch.close()
     with emulator("--autopilot", "ardupilot", "--estimator-delay", "1", "--mocap-rate", "50") as (address, out):
         mavproxy = subprocess.Popen(
-            ["mavproxy.py", f"--master=udpout:{address}", f"--out=udp:127.0.0.1:{watch_port}", "--non-interactive",
+            [sys.executable, _mavproxy_script(), f"--master=udpout:{address}", f"--out=udp:127.0.0.1:{watch_port}",
              "--default-modules=mode,arm,cmdlong,param", f"--state-basedir={tmp_path}", "--streamrate=10"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
         watcher = mavutil.mavlink_connection(f"udpin:127.0.0.1:{watch_port}", dialect="common")
