@@ -15,6 +15,7 @@ import pytest
 
 from flight.offboard import SAMPLE_COLUMNS
 from flight.world import load_world
+from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 FlyFn = Callable[..., tuple[dict[str, Any], Path]]
@@ -41,10 +42,7 @@ def test_that_planned_missions_fly_clear_of_every_obstacle(fly_lockstep: FlyFn, 
     xyz = [SAMPLE_COLUMNS.index(c) for c in ("x_m", "y_m", "z_m")]
     flown = samples[:, xyz]
     world = load_world(MISSIONS / "worlds" / f"{name.removesuffix('_astar')}.yaml")
-    boxes = world.blocks_array()
-    lo, hi = boxes[:, 0::2], boxes[:, 1::2]
-    gap = np.maximum(np.maximum(lo[None] - flown[:, None], 0.0), flown[:, None] - hi[None])
-    clearance = np.sqrt((gap * gap).sum(axis=-1)).min()
+    clearance = point_box_distances(flown, world.blocks_array()).min()
     assert clearance > 0.1, f"flew within {clearance:.3f} m of a block"
     assert max(summary["position_error"]["max"]) < 0.1
 

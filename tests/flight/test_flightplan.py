@@ -20,16 +20,10 @@ from flight.flightplan import make_flight_plan
 from flight.mission import FilterSpec, load_mission
 from flight.timing import check_feasibility
 from flight.world import load_world
+from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 PLANNED = ["maze_astar", "forest_astar", "window_astar", "over_under_astar"]
-
-
-def _box_distance(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
-    """Distance from each point to the nearest box, by the clamp formula (independent of the grid)."""
-    lo, hi = boxes[:, 0::2], boxes[:, 1::2]
-    gap = np.maximum(np.maximum(lo[None] - points[:, None], 0.0), points[:, None] - hi[None])
-    return np.sqrt((gap * gap).sum(axis=-1)).min(axis=1)
 
 
 @pytest.fixture
@@ -53,7 +47,7 @@ def test_that_planned_trajectories_keep_the_margin_from_every_box(name: str) -> 
     positions = plan.trajectory.evaluate(t, 0)
     # Assert: the grid path's resolution costs at most half a voxel diagonal of the margin.
     tolerance = 0.5 * np.sqrt(3) * mission.route.resolution_m
-    assert _box_distance(positions, world.blocks_array()).min() >= mission.route.margin_m - tolerance
+    assert point_box_distances(positions, world.blocks_array()).min() >= mission.route.margin_m - tolerance
     assert np.all(world.contains(positions))
     assert np.allclose(plan.waypoints_m[0], mission.route.start_m)
     assert np.allclose(plan.waypoints_m[-1], mission.route.goal_m)
@@ -76,7 +70,7 @@ def test_that_a_corner_cutting_curve_is_repaired_with_extra_waypoints(write_miss
     assert len(plan.waypoints_m) == len(plan.route.waypoints_m) + plan.repairs
     t = np.linspace(0.0, plan.trajectory.duration_s, 4000)
     world = load_world(MISSIONS / "worlds" / "window.yaml")
-    assert _box_distance(plan.trajectory.evaluate(t, 0), world.blocks_array()).min() >= 0.2 - 0.09
+    assert point_box_distances(plan.trajectory.evaluate(t, 0), world.blocks_array()).min() >= 0.2 - 0.09
 
 
 def test_that_a_start_inside_an_obstacle_is_refused_naming_the_start(write_mission: Callable[..., Path]) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 from pathlib import Path
@@ -27,6 +26,7 @@ from flight.planning import (
 )
 from flight.simplify import check_waypoints_free
 from flight.world import Block, World, load_world
+from tests.box_geometry import min_distance_to_boxes
 
 
 def random_occupancy(rng: np.random.Generator, shape: tuple[int, int, int], fraction: float) -> np.ndarray:
@@ -167,18 +167,6 @@ def test_that_a_start_and_goal_in_one_voxel_are_joined_directly(planner: str) ->
     assert result.path_m.tolist() == [start.tolist(), goal.tolist()]
     assert result.cost_m == pytest.approx(float(np.linalg.norm(goal - start)))
     assert same.path_m.tolist() == [start.tolist()] and same.cost_m == 0.0
-
-
-def min_distance_to_boxes(path: np.ndarray, boxes: np.ndarray, step_m: float = 0.001) -> float:
-    """Smallest distance from a polyline to any box, sampled every ``step_m`` (no shared code)."""
-    best = math.inf
-    for a, b in itertools.pairwise(path):
-        n = max(2, math.ceil(np.linalg.norm(b - a) / step_m) + 1)
-        p = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
-        for box in boxes:
-            gap = np.maximum(np.maximum(box[0::2] - p, 0.0), p - box[1::2])
-            best = min(best, float(np.sqrt(np.sum(gap * gap, axis=1)).min()))
-    return best
 
 
 def chord_tolerance_m(resolution_m: float, margin_m: float) -> float:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -15,20 +14,9 @@ from flight.occupancy import OccupancyGrid
 from flight.planning import plan
 from flight.simplify import first_collision, simplify_path
 from flight.world import Block, World
+from tests.box_geometry import min_distance_to_boxes
 
 WALL_WORLD = World((0.0, 4.0, 0.0, 4.0, 0.0, 2.0), (Block((1.9, 2.1, 0.0, 3.0, 0.0, 2.0)),))
-
-
-def min_distance_to_boxes(path: np.ndarray, boxes: np.ndarray, step_m: float = 0.002) -> float:
-    """Smallest distance from a polyline to any box, sampled every ``step_m`` (independent of the code under test)."""
-    best = math.inf
-    for a, b in itertools.pairwise(path):
-        n = max(2, math.ceil(np.linalg.norm(b - a) / step_m) + 1)
-        p = a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
-        for box in boxes:
-            gap = np.maximum(np.maximum(box[0::2] - p, 0.0), p - box[1::2])
-            best = min(best, float(np.sqrt(np.sum(gap * gap, axis=1)).min()))
-    return best
 
 
 def is_subsequence(short: np.ndarray, long: np.ndarray) -> bool:
