@@ -8,6 +8,7 @@ not be reached.
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import logging
@@ -173,25 +174,46 @@ def _load(args: argparse.Namespace) -> Mission:
 
 
 class _Status:
-    """Live status line on a terminal; phase changes as plain lines otherwise."""
+    """Live status line on a terminal (phase, mission time / total, position error, pose rate);
+    phase changes as plain lines otherwise.  A flight sink: it sees every samples row."""
+
+    _T, _PHASE, _MISSION_T, _AGE = 0, 1, 2, 25  # columns of offboard.SAMPLE_COLUMNS
 
     def __init__(self, total_s: float) -> None:
         self._tty = sys.stderr.isatty()
         self._total_s = total_s
-        self._phase: Phase | None = None
+        self._phase: float | None = None
         self._last_wall = 0.0
+        self._fresh: collections.deque[float] = collections.deque()
 
-    def __call__(self, phase: Phase, now: float, mission_t: float, error_m: float) -> None:
-        if phase is not self._phase:
+    def start(self, mission: Mission, plan: FlightPlan) -> None:
+        """Nothing to prepare."""
+
+    def event(self, time_s: float, text: str) -> None:
+        """Events reach the run directory; the status line shows phases from the rows."""
+
+    def finish(self, result: object) -> None:
+        """Nothing to close (see :meth:`close`)."""
+
+    def sample(self, row: tuple[float, ...]) -> None:
+        now, phase = row[self._T], row[self._PHASE]
+        if row[self._AGE] == 0.0:
+            fresh = self._fresh
+            fresh.append(now)
+            while fresh and fresh[0] < now - 1.0:
+                fresh.popleft()
+        if phase != self._phase:
             self._phase = phase
             if not self._tty:
-                print(f"t={now:8.3f} s  {phase.name}", file=sys.stderr, flush=True)
+                print(f"t={now:8.3f} s  {Phase(int(phase)).name}", file=sys.stderr, flush=True)
         if self._tty:
             wall = time.monotonic()
             if wall - self._last_wall >= 0.1:
                 self._last_wall = wall
-                shown = max(mission_t, 0.0)
-                print(f"\r{phase.name:<13} t {shown:6.1f}/{self._total_s:.1f} s  error {error_m * 100:5.1f} cm ",
+                error_m = math.dist(row[3:6], row[6:9])
+                shown = max(row[self._MISSION_T], 0.0)
+                print(f"\r{Phase(int(phase)).name:<13} t {shown:6.1f}/{self._total_s:.1f} s  "
+                      f"error {error_m * 100:5.1f} cm  pose {len(self._fresh):3d} Hz ",
                       end="", file=sys.stderr, flush=True)
 
     def close(self) -> None:
@@ -228,7 +250,7 @@ def _fly(args: argparse.Namespace) -> int:
                          signing_key=args.signing_key, dry_run=args.dry_run, pose_source=args.pose_source,
                          forward_mocap=args.forward_mocap, ardupilot_thrust=args.ardupilot_thrust,
                          geofence_margin_m=args.geofence_margin, min_battery_pct=args.min_battery)
-    status = _Status(plan.trajectory.duration_s)
+    status = _Status(plan.trajectory.duration_s + mission.hold_s)
     flights: list[OffboardFlight] = []
 
     def interrupt(signum: int, frame: FrameType | None) -> None:
@@ -239,8 +261,8 @@ def _fly(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, interrupt) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        summary = fly(mission, options, on_tick=status, on_flight=flights.append, plan=plan,
-                      sinks=_rerun_sinks(args, mission.name))
+        summary = fly(mission, options, on_flight=flights.append, plan=plan,
+                      sinks=[status, *_rerun_sinks(args, mission.name)])
     except LinkTimeout as exc:
         status.close()
         print(f"flight: error: {connect_error_message(exc, args.connect or 'the bundled emulator')}", file=sys.stderr)
