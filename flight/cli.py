@@ -25,11 +25,11 @@ from flight.errors import ConfigError, FlightError, InfeasibleTrajectory, LinkTi
 from flight.flightplan import FlightPlan, make_flight_plan
 from flight.metrics import format_tables
 from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
-from flight.world import load_world
 from flight.offboard import OffboardFlight, Phase
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
 from flight.signing import load_signing_key
 from flight.vehicle import bundled_vehicle_names, load_vehicle
+from flight.world import load_world
 
 __all__ = ["build_parser", "main"]
 
