@@ -36,6 +36,15 @@ __all__ = ["build_parser", "main"]
 _KIND_LETTER = {"quintic": "Q", "cubic": "C", "minsnap": "M"}
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default only when it says something (not None, not a bare flag's False)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default is None or action.default is False:
+            return action.help or ""
+        return super()._get_help_string(action) or ""
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``flight`` argument parser."""
     parser = argparse.ArgumentParser(prog="flight", description="Offboard quadrotor flight stack over MAVLink.")
@@ -43,10 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     fly_p = sub.add_parser("fly", help="fly a mission (against the bundled emulator unless --connect is given)",
-                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                           formatter_class=_DefaultsFormatter)
     fly_p.add_argument("mission", type=Path, help="mission YAML file")
     fly_p.add_argument("--connect", metavar="URL", default=None,
-                       help="vehicle address: udpout:HOST:PORT, udpin:HOST:PORT or HOST:PORT; "
+                       help="vehicle address: udpout:HOST:PORT, udpin:HOST:PORT, HOST:PORT, tcp:HOST:PORT, "
+                            "tcpin:HOST:PORT or serial:DEVICE[:BAUD]; "
                             "default: start the bundled emulator on a free loopback port")
     fly_p.add_argument("--speed", default="1", metavar="FACTOR|max",
                        help="'max' flies the bundled emulator in lockstep as fast as possible; "
@@ -80,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
         "plan", help="plan a mission (or a world from start to goal) without flying",
         description="Plan without flying: path cost, waypoints, nodes expanded, planning time and the trajectory. "
                     "Give a MISSION, or --world with --start and --goal.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=_DefaultsFormatter)
     plan_p.add_argument("mission", type=Path, nargs="?", default=None, help="mission YAML file")
     plan_p.add_argument("--world", type=Path, default=None, help="world file (our YAML, or MEAM 620 / RotorPy JSON)")
     plan_p.add_argument("--start", type=_point, default=None, metavar="X,Y,Z", help="start point, m (with --world)")
