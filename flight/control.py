@@ -23,7 +23,7 @@ the log shows when they bit.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from flight.estimation import EstimatedState
@@ -69,6 +69,9 @@ class AttitudeCommand:
         Desired attitude, Z-Y-X Euler angles in ENU/FLU, rad.
     saturated:
         Whether a tilt or thrust clamp changed the raw law's output.
+    acceleration_m_s2:
+        The commanded acceleration ``a_c`` behind it (ENU, before clamps); the
+        offboard loop dead-reckons with it through pose dropouts.
     """
 
     thrust_n: float
@@ -76,6 +79,7 @@ class AttitudeCommand:
     pitch_rad: float
     yaw_rad: float
     saturated: bool = False
+    acceleration_m_s2: Vector3 = field(default=(0.0, 0.0, 0.0), compare=False)
 
 
 class Controller(Protocol):
@@ -136,7 +140,7 @@ class PDController:
         clamped_pitch = min(max(pitch, -lim), lim)
         clamped_thrust = min(max(thrust, 0.0), self.max_thrust_n)
         saturated = clamped_roll != roll or clamped_pitch != pitch or clamped_thrust != thrust
-        return AttitudeCommand(clamped_thrust, clamped_roll, clamped_pitch, reference.yaw_rad, saturated)
+        return AttitudeCommand(clamped_thrust, clamped_roll, clamped_pitch, reference.yaw_rad, saturated, (acx, acy, acz))
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,7 +254,7 @@ class GeometricController:
         z_body = _body_z(state)
         thrust = fx * z_body[0] + fy * z_body[1] + fz * z_body[2]
         clamped = min(max(thrust, 0.0), self.max_thrust_n)
-        return AttitudeCommand(clamped, roll, pitch, yaw, saturated or clamped != thrust)
+        return AttitudeCommand(clamped, roll, pitch, yaw, saturated or clamped != thrust, (acx, acy, acz))
 
 
 def _cross(a: Vector3, b: Vector3) -> Vector3:

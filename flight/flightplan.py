@@ -109,7 +109,7 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
                            resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m)
         grid = route.grid
         path = route.plan.path_m
-        waypoints = route.waypoints_m if mission.filter.method in ("line_of_sight", "chord") else _filter(mission, path)
+        waypoints = route.waypoints_m if mission.filter.method in ("line_of_sight", "chord") else _filtered_with_times(mission, path)[0]
     else:
         raw = np.asarray(route_spec.waypoints_m, dtype=float)
         path = raw
@@ -137,10 +137,6 @@ def _check_vertical_legs(src: str, grid: OccupancyGrid, waypoints: NDArray[np.fl
             raise PlanningError(f"{src}: the {which} column below ({x:.3f}, {y:.3f}, {z:.3f}) m is blocked: "
                                 f"the vehicle climbs and lands vertically there; move the "
                                 f"{'start' if which == 'take-off' else 'goal'} over free floor")
-
-
-def _filter(mission: Mission, points: NDArray[np.float64]) -> NDArray[np.float64]:
-    return _filtered_with_times(mission, points)[0]
 
 
 def _filtered_with_times(mission: Mission, raw: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:

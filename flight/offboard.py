@@ -979,7 +979,7 @@ class OffboardFlight:
             # What the vehicle is asked to do now is the best guess of its motion
             # until the next pose (dead reckoning through dropouts).
             if state.age_s < 1.5 * self._pose_period:
-                self._last_acceleration = self._controller.commanded_acceleration(state, reference)
+                self._last_acceleration = command.acceleration_m_s2
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
             thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)

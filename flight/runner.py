@@ -36,13 +36,20 @@ from flight.flightplan import FlightPlan, make_flight_plan
 from flight.link import MavlinkLink, TlogWriter
 from flight.metrics import tracking_errors
 from flight.mission import Mission
-from flight.offboard import SAMPLE_COLUMNS, FlightConfig, FlightResult, OffboardFlight, Phase, SafetyOptions
+from flight.offboard import (
+    SAMPLE_COLUMNS,
+    FlightConfig,
+    FlightResult,
+    OffboardFlight,
+    Phase,
+    SafetyOptions,
+)
 from flight.signing import load_signing_key
 from flight.sinks import FlightSink
 from flight.trajectory import Trajectory
 from flight.transport import Transport, UdpTransport, open_transport
 
-__all__ = ["EmulatorProcess", "RunOptions", "build_trajectory", "fly", "new_run_dir"]
+__all__ = ["EmulatorProcess", "RunOptions", "fly", "new_run_dir"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,11 +113,6 @@ def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
         n += 1
         candidate = root / f"{stamp}-{mission.name}-{n}"
     return candidate
-
-
-def build_trajectory(mission: Mission) -> Trajectory:
-    """The mission's trajectory (see :func:`flight.flightplan.make_flight_plan`)."""
-    return make_flight_plan(mission).trajectory
 
 
 class EmulatorProcess:
