@@ -613,3 +613,11 @@ class MavlinkLink:
         if self._pose_transport is not None:
             self._pose_transport.close()
 
+
+
+def wait_for(link: MavlinkLink, timeout_s: float) -> list[Event]:
+    """Poll once; return no events instead of raising when nothing arrived."""
+    try:
+        return link.poll(timeout_s)
+    except LinkTimeout:
+        return []
