@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 import yaml
@@ -47,9 +47,42 @@ from flight.offboard import (
 from flight.signing import load_signing_key
 from flight.sinks import FlightSink
 from flight.trajectory import Trajectory
-from flight.transport import Transport, UdpTransport, open_transport
+from flight.transport import BUSY_POLL_AVAILABLE, Transport, UdpTransport, open_transport
 
-__all__ = ["EmulatorProcess", "RunOptions", "fly", "new_run_dir"]
+__all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
+
+
+Handoff = Literal["plain", "shared-core", "busy-poll"]
+"""How the offboard process and the emulator hand each lockstep tick to each other."""
+
+BUSY_POLL_S = 0.001
+"""Longest busy poll per receive in ``busy-poll`` hand-offs, s: well above either side's
+turn (tens of microseconds), so a tick is picked up without a wake-up; a peer that
+takes longer (a sink writing a file) is waited for asleep."""
+
+
+def lockstep_handoff(lockstep: bool, speed: float | None) -> Handoff:
+    """The fastest safe hand-over between the two processes of an embedded run.
+
+    In lockstep the processes take turns and never compute at once, so what a
+    tick costs beyond their Python is the hand-over itself.  Measured on the
+    2-core reference machine (bare UDP ping-pong, and a 200 Hz hover):
+
+    * ``busy-poll`` (lockstep as fast as possible, two or more cores): each
+      process on its own core polls its socket while the other computes.
+      5 us per ping-pong, and each side keeps its caches warm: about 100 us
+      per hover tick against 135 us sharing a core.
+    * ``shared-core`` (lockstep at a set speed, or one core): both pinned to one
+      core, where a hand-over is a plain context switch (6 us), while sleeping
+      across two cores costs a wake-up (about 60-80 us).  No core is kept busy.
+    * ``plain``: real time, where the emulator paces itself and nothing is gained.
+    """
+    if not lockstep:
+        return "plain"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if speed is None and cores >= 2 and BUSY_POLL_AVAILABLE:
+        return "busy-poll"
+    return "shared-core" if hasattr(os, "sched_setaffinity") else "plain"
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +119,9 @@ class RunOptions:
         Preflight battery minimum where the vehicle reports one.
     emulator_args:
         Extra ``sim-vehicle`` options for the bundled emulator (tests inject faults this way).
+    handoff:
+        How the bundled emulator and this process pass lockstep ticks (see
+        :func:`lockstep_handoff`); ``None`` picks the fastest for the mode and machine.
     """
 
     connect: str | None = None
@@ -102,6 +138,7 @@ class RunOptions:
     geofence_margin_m: float = 0.5
     min_battery_pct: float = 20.0
     emulator_args: tuple[str, ...] = ()
+    handoff: Handoff | None = None
 
 
 def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
@@ -118,9 +155,10 @@ def new_run_dir(mission: Mission, root: Path = Path("logs")) -> Path:
 class EmulatorProcess:
     """The bundled emulator as a child process on a free loopback port (a context manager)."""
 
-    def __init__(self, args: list[str], *, share_core: bool = False) -> None:
-        self._args = args
-        self._share_core = share_core and hasattr(os, "sched_setaffinity")
+    def __init__(self, args: list[str], *, handoff: Handoff = "plain") -> None:
+        self._args = args + (["--busy-poll", repr(BUSY_POLL_S)] if handoff == "busy-poll" else [])
+        self.handoff = handoff
+        self._share_core = handoff == "shared-core" and hasattr(os, "sched_setaffinity")
         self._saved_affinity: set[int] | None = None
         self._proc: subprocess.Popen[str] | None = None
         self.address = ""
@@ -128,7 +166,7 @@ class EmulatorProcess:
 
     @classmethod
     def for_mission(cls, mission: Mission, plan: FlightPlan, *, lockstep: bool, speed: float | None,
-                    share_core: bool = False) -> EmulatorProcess:
+                    handoff: Handoff = "plain") -> EmulatorProcess:
         """Emulator options from the mission's ``emulator`` section and vehicle."""
         em = mission.emulator
         vehicle_arg = mission.vehicle_ref
@@ -161,7 +199,7 @@ class EmulatorProcess:
             args += ["--lockstep", "--speed", "max" if speed is None else repr(speed)]
         else:
             args += ["--speed", repr(speed or 1.0)]
-        return cls(args, share_core=share_core)
+        return cls(args, handoff=handoff)
 
     @property
     def args(self) -> list[str]:
@@ -247,9 +285,9 @@ def fly(
     run_dir.mkdir(parents=True, exist_ok=True)
     emulator: EmulatorProcess | None = None
     if options.connect is None:
-        emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed,
-                                               share_core=options.lockstep)
-        emulator = EmulatorProcess(emulator.args + _emulator_extras(options), share_core=options.lockstep)
+        handoff = options.handoff or lockstep_handoff(options.lockstep, options.speed)
+        emulator = EmulatorProcess.for_mission(mission, plan, lockstep=options.lockstep, speed=options.speed)
+        emulator = EmulatorProcess(emulator.args + _emulator_extras(options), handoff=handoff)
     fence = tuple(plan.world.bounds_m) if plan.world is not None else tuple(mission.vehicle.flight_volume_m)
     _write_mission(run_dir, mission, emulator)
     _write_plan(run_dir, mission, plan)
@@ -260,6 +298,8 @@ def fly(
         if emulator is not None:
             with emulator:
                 transport = UdpTransport.connect(*_host_port(emulator.address))
+                if emulator.handoff == "busy-poll":
+                    transport.busy_poll_s = BUSY_POLL_S
                 result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
         else:
             assert options.connect is not None

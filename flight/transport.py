@@ -22,14 +22,20 @@ from __future__ import annotations
 
 import collections
 import socket
+import time
 from typing import Any, Protocol
 
 from flight.errors import ConfigError, LinkTimeout
 
 __all__ = ["MemoryTransport", "SerialTransport", "StreamTransport", "TcpTransport", "Transport", "UdpTransport",
-           "complete_frames", "memory_pair", "open_transport", "parse_address"]
+           "BUSY_POLL_AVAILABLE", "complete_frames", "memory_pair", "open_transport", "parse_address"]
 
 _MAX_DATAGRAM = 65535
+_MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
+_MAX_SPIN_BACKOFF = 1023
+_BLOCKING = -1.0  # UdpTransport._timeout once the socket is in blocking mode for busy polling
+BUSY_POLL_AVAILABLE = _MSG_DONTWAIT != 0
+"""Whether :attr:`UdpTransport.busy_poll_s` can be used here (needs ``MSG_DONTWAIT``: Linux, macOS, BSD)."""
 
 
 class Transport(Protocol):
@@ -50,12 +56,25 @@ class UdpTransport:
 
     Use :meth:`listen` (wait for a peer, answer it) or :meth:`connect`
     (talk to a known address).  Construction does no I/O; the classmethods do.
+
+    ``busy_poll_s`` (0 by default) makes :meth:`receive` poll the socket in a
+    tight loop for up to that long before it sleeps in the kernel.  Lockstep
+    runs as fast as possible use it on both ends, each on its own core: the
+    peer's answer is then picked up within a microsecond instead of after a
+    wake-up from sleep (tens of microseconds across cores), at the price of
+    a core kept busy while waiting.  A poll that comes up empty (the peer is
+    slow, or has no core to run on because the machine is busy) is followed by
+    waits asleep, twice as many after each miss in a row, so a loaded machine
+    degrades to plain sleeping waits.  Only where :data:`BUSY_POLL_AVAILABLE`.
     """
 
     def __init__(self, sock: socket.socket, peer: tuple[str, int] | None, *, fixed_peer: bool) -> None:
         self._sock = sock
         self._peer = peer
         self._fixed_peer = fixed_peer
+        self.busy_poll_s = 0.0
+        self._spin_backoff = 0
+        self._spins_skipped = 0
         self._timeout: float | None = None  # no timeout applied yet (any float differs)
         self._keep_first_peer = False
         self.dropped_foreign = 0
@@ -117,6 +136,23 @@ class UdpTransport:
             pass
 
     def receive(self, timeout_s: float) -> bytes:
+        deadline = 0.0
+        if self.busy_poll_s > 0.0 and timeout_s > 0.0:
+            if self._spins_skipped < self._spin_backoff:
+                self._spins_skipped += 1
+            else:
+                start = time.monotonic()
+                data = self._spin(start + min(self.busy_poll_s, timeout_s))
+                if data is not None:
+                    self._spin_backoff //= 2
+                    return data
+                # Nothing within the budget: the peer is slow, or has no core to
+                # run on (the machine is busy), where spinning only takes the core
+                # from it.  Sleep through the next waits, more of them after each miss.
+                self._spin_backoff = min(2 * self._spin_backoff + 1, _MAX_SPIN_BACKOFF)
+                self._spins_skipped = 0
+                deadline = start + timeout_s
+                timeout_s = max(deadline - time.monotonic(), 0.0)
         if timeout_s != self._timeout:
             self._sock.settimeout(max(timeout_s, 0.0))
             self._timeout = timeout_s
@@ -127,14 +163,43 @@ class UdpTransport:
                 raise LinkTimeout(f"no datagram within {timeout_s:.3f} s") from None
             except ConnectionRefusedError:
                 continue  # ICMP from an earlier send to a closed port; keep waiting
-            sender = (address[0], address[1])
-            self.last_sender = sender
-            if self._peer is None or not (self._fixed_peer or self._keep_first_peer):
-                self._peer = sender
-            elif sender != self._peer:
-                self.dropped_foreign += 1
-                continue  # a stranger on a link that has its peer: ignore
-            return data
+            if self._accept(address):
+                return data
+            if deadline:
+                # A stranger's datagram: wait out the rest of the caller's timeout only.
+                timeout_s = max(deadline - time.monotonic(), 0.0)
+                self._sock.settimeout(timeout_s)
+                self._timeout = timeout_s
+
+    def _spin(self, until: float) -> bytes | None:
+        """Busy-poll the socket until the wall-clock time ``until``; the datagram, or None."""
+        if self._timeout != _BLOCKING:
+            self._sock.settimeout(None)  # blocking mode: MSG_DONTWAIT alone makes each try non-blocking
+            self._timeout = _BLOCKING
+        recvfrom, clock = self._sock.recvfrom, time.monotonic
+        while True:
+            try:
+                data, address = recvfrom(_MAX_DATAGRAM, _MSG_DONTWAIT)
+            except BlockingIOError:
+                if clock() >= until:
+                    return None
+                continue
+            except ConnectionRefusedError:
+                continue
+            if self._accept(address):
+                return data
+
+    def _accept(self, address: Any) -> bool:
+        """Note the sender; False for a stranger on a link that has its peer (the datagram is dropped)."""
+        sender = (address[0], address[1])
+        self.last_sender = sender
+        if self._peer is None or not (self._fixed_peer or self._keep_first_peer):
+            self._peer = sender
+            return True
+        if sender != self._peer:
+            self.dropped_foreign += 1
+            return False
+        return True
 
     def close(self) -> None:
         self._sock.close()

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from types import FrameType
 
 from flight.errors import ConfigError
-from flight.transport import UdpTransport, parse_address
+from flight.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from flight.vehicle import bundled_vehicle_names, load_vehicle
 from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.dynamics import compile_kernels
@@ -69,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="real-time factor; 'max' (lockstep only) runs as fast as the peer answers")
     parser.add_argument("--lockstep-timeout", type=float, default=0.5, metavar="S",
                         help="longest wall-clock wait for the peer's reply to one lockstep tick")
+    parser.add_argument("--busy-poll", type=float, default=0.0, metavar="S",
+                        help="poll the socket for up to S seconds before sleeping when waiting for a datagram "
+                             "(keeps a core busy; for lockstep as fast as possible with a core to spare, "
+                             "the peer polling too)")
     parser.add_argument("--physics-rate", type=float, default=1000.0, metavar="HZ",
                         help="fixed integration rate (>= 500, a whole multiple of the mocap rate)")
     parser.add_argument("--mocap-rate", type=float, default=100.0, metavar="HZ",
@@ -157,6 +161,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ConfigError("--speed", "speed", f"'{args.speed}' is not a number", "give e.g. 1 or max") from None
             if not speed > 0:
                 raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give e.g. 1")
+        if not (math.isfinite(args.busy_poll) and 0.0 <= args.busy_poll <= 1.0):
+            raise ConfigError("--busy-poll", "busy_poll", f"must be between 0 and 1 s, got {args.busy_poll}",
+                              "give e.g. 0.001, or 0 to sleep while waiting")
+        if args.busy_poll and not BUSY_POLL_AVAILABLE:
+            raise ConfigError("--busy-poll", "busy_poll", "busy polling needs MSG_DONTWAIT, which this platform lacks",
+                              "leave --busy-poll out")
         mocap = MocapConfig(
             rate_hz=args.mocap_rate,
             position_noise_m=args.mocap_noise,
@@ -199,6 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         # With signing, the first correctly signed packet picks the peer (the server locks it).
         transport = UdpTransport.listen(host, port, keep_first_peer=key is None)
+        transport.busy_poll_s = args.busy_poll
     except OSError as exc:
         print(f"sim-vehicle: error: cannot listen on {args.listen}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -164,5 +164,17 @@ def test_that_sim_vehicle_help_documents_every_option() -> None:
     # Assert
     assert result.returncode == 0
     for option in ("--listen", "--vehicle", "--mass", "--lockstep", "--speed", "--physics-rate", "--mocap-rate",
-                   "--mocap-noise", "--mocap-latency", "--dropout", "--dropout-probability", "--seed", "--setpoint-timeout"):
+                   "--mocap-noise", "--mocap-latency", "--dropout", "--dropout-probability", "--seed", "--setpoint-timeout",
+                   "--busy-poll"):
         assert option in result.stdout, option
+
+
+@pytest.mark.parametrize("value", ["-0.001", "2", "nan"])
+def test_that_sim_vehicle_refuses_a_bad_busy_poll_budget(value: str) -> None:
+    # Test
+    result = subprocess.run([sys.executable, "-m", "sim_vehicle", "--listen", "127.0.0.1:0", "--lockstep", "--busy-poll", value],
+                            check=False, capture_output=True, text=True, timeout=60)
+    # Assert: a clear error before anything listens
+    assert result.returncode == 2
+    assert "--busy-poll" in result.stderr and "between 0 and 1 s" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -94,6 +94,25 @@ def test_that_the_same_mission_twice_in_one_process_gives_identical_samples(fly_
 
 
 @pytest.mark.slow
+def test_that_both_lockstep_hand_offs_give_identical_samples(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
+    # Fixture: how the two processes pass ticks (polling on two cores, or
+    # sleeping on one) is a wall-clock matter only.
+    path = write_mission({
+        "route": {"waypoints": [[0, 0, 0.5], [0.5, 0.3, 1.0]]},
+        "trajectory": {"kind": "quintic", "segment_time_s": 2.0},
+        "hold_s": 0.5,
+        "emulator": {"seed": 3, "mocap": {"dropout_probability": 0.01, "dropout_mean_s": 0.05}},
+    })
+    # Test
+    polled, dir1 = fly_lockstep(path, handoff="busy-poll")
+    shared, dir2 = fly_lockstep(path, handoff="shared-core")
+    # Assert
+    assert polled["completed"] and shared["completed"]
+    assert (dir1 / "samples.csv").read_bytes() == (dir2 / "samples.csv").read_bytes()
+    assert (dir1 / "traffic.tlog").stat().st_size == (dir2 / "traffic.tlog").stat().st_size
+
+
+@pytest.mark.slow
 def test_that_another_seed_gives_another_noise_realisation(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
     # Fixture
     base = {"route": {"waypoints": [[0, 0, 0.5], [0.5, 0.0, 0.5]]}, "trajectory": {"segment_time_s": 1.0}, "hold_s": 0.2}

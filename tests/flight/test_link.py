@@ -8,6 +8,7 @@ come from scipy, not from :mod:`flight.frames`.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -532,6 +533,66 @@ def test_that_a_udp_receive_without_waiting_raises_link_timeout(timeout_s: float
             t.receive(timeout_s)
     finally:
         t.close()
+
+
+def test_that_a_busy_polling_receive_gets_a_datagram_sent_while_it_polls() -> None:
+    # Fixture: the sender waits on a real thread until the receiver is polling.
+    server = UdpTransport.listen("127.0.0.1", 0)
+    client = UdpTransport.connect("127.0.0.1", server.local_address[1])
+    server.busy_poll_s = WAIT_S
+    sender = threading.Timer(0.01, client.send, args=(b"tick",))
+    try:
+        sender.start()
+        # Test
+        got = server.receive(WAIT_S)
+        # Assert
+        assert got == b"tick"
+        assert server.peer == client.local_address
+    finally:
+        sender.join()
+        for t in (server, client):
+            t.close()
+
+
+def test_that_a_busy_polling_receive_still_times_out_and_then_sleeps_until_data() -> None:
+    # Fixture: a poll budget longer than the wait.
+    server = UdpTransport.listen("127.0.0.1", 0)
+    client = UdpTransport.connect("127.0.0.1", server.local_address[1])
+    server.busy_poll_s = 1.0
+    try:
+        # Test / Assert: silence is a LinkTimeout after the caller's timeout, not the budget.
+        with pytest.raises(LinkTimeout):
+            server.receive(0.02)
+        # After the miss the next waits are asleep: data still arrives, in order.
+        client.send(b"a")
+        client.send(b"b")
+        assert [server.receive(WAIT_S), server.receive(WAIT_S)] == [b"a", b"b"]
+        with pytest.raises(LinkTimeout):
+            server.receive(0.0)
+    finally:
+        for t in (server, client):
+            t.close()
+
+
+def test_that_a_busy_polling_transport_with_a_peer_drops_strangers() -> None:
+    # Fixture
+    server = UdpTransport.listen("127.0.0.1", 0, keep_first_peer=True)
+    first = UdpTransport.connect("127.0.0.1", server.local_address[1])
+    second = UdpTransport.connect("127.0.0.1", server.local_address[1])
+    server.busy_poll_s = WAIT_S
+    try:
+        first.send(b"1")
+        server.receive(WAIT_S)
+        # Test
+        second.send(b"stranger")
+        first.send(b"friend")
+        got = server.receive(WAIT_S)
+        # Assert
+        assert got == b"friend"
+        assert server.dropped_foreign == 1
+    finally:
+        for t in (server, first, second):
+            t.close()
 
 
 # --- addresses --------------------------------------------------------------------------
