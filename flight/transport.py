@@ -27,8 +27,19 @@ from typing import Any, Protocol
 
 from flight.errors import ConfigError, LinkTimeout
 
-__all__ = ["MemoryTransport", "SerialTransport", "StreamTransport", "TcpTransport", "Transport", "UdpTransport",
-           "BUSY_POLL_AVAILABLE", "complete_frames", "memory_pair", "open_transport", "parse_address"]
+__all__ = [
+    "BUSY_POLL_AVAILABLE",
+    "MemoryTransport",
+    "SerialTransport",
+    "StreamTransport",
+    "TcpTransport",
+    "Transport",
+    "UdpTransport",
+    "complete_frames",
+    "memory_pair",
+    "open_transport",
+    "parse_address",
+]
 
 _MAX_DATAGRAM = 65535
 _MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)

@@ -11,12 +11,12 @@ from collections.abc import Sequence
 from types import FrameType
 
 from flight.errors import ConfigError
+from flight.signing import load_signing_key
 from flight.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from flight.vehicle import bundled_vehicle_names, load_vehicle
 from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.mocap import MocapConfig
-from flight.signing import load_signing_key
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
 
 __all__ = ["build_parser", "main"]
@@ -198,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             start_yaw_rad=args.start_yaw,
         )
         config.steps_per_tick  # validates the rates  # noqa: B018
-        VehicleSim(config)  # validates the parameters  # noqa: B018
+        VehicleSim(config)  # validates the parameters
         mocap_transport = None
         if args.mocap_to is not None:
             _, mhost, mport = parse_address(args.mocap_to, source="--mocap-to")
