@@ -36,7 +36,7 @@ from flight.frames import (
 )
 from flight.signing import configure_signing
 from flight.transport import Transport
-from flight.wire import BadFrame, FrameCodec
+from flight.wire import FrameCodec, Hot, split_frames
 
 __all__ = [
     "MAV_CMD_COMPONENT_ARM_DISARM",
@@ -73,6 +73,23 @@ _MAV_TYPE_ONBOARD_CONTROLLER = 18
 _MAV_AUTOPILOT_INVALID = 8
 _MAV_STATE_ACTIVE = 4
 _GCS_TYPES = {6, 18, 26}  # GCS, onboard controller, gimbal... not vehicles
+# On the tuple fast path (flight.wire): what arrives every tick or at telemetry rates
+# (ATT_POS_MOCAP, TIMESYNC, HEARTBEAT, SYS_STATUS, ATTITUDE_QUATERNION,
+# LOCAL_POSITION_NED, EXTENDED_SYS_STATE), and what leaves every tick.
+_FAST_IN = (138, 111, 0, 1, 31, 32, 245)
+_FAST_OUT = (82,)
+
+
+def _wire_values(msg: Any) -> tuple[Any, ...]:
+    """A pymavlink message's field values in wire order, arrays expanded (as flight.wire unpacks them)."""
+    values: list[Any] = []
+    for name in msg.ordered_fieldnames:
+        value = getattr(msg, name)
+        if isinstance(value, list):
+            values.extend(value)
+        else:
+            values.append(value)
+    return tuple(values)
 
 
 @dataclass(frozen=True, slots=True)
@@ -238,42 +255,15 @@ class TlogWriter:
         """Append one packet with the current timestamp."""
         self._stream.write(self._HEADER.pack(self._timestamp_us()) + packet)
 
+    def write_many(self, packets: list[bytes]) -> None:
+        """Append packets that crossed at the same moment (one datagram), each with the current timestamp."""
+        if packets:
+            header = self._HEADER.pack(self._timestamp_us())
+            self._stream.write(header + header.join(packets))
+
     def close(self) -> None:
         """Flush and close the file."""
         self._stream.close()
-
-
-def split_frames(data: bytes) -> tuple[list[bytearray], int]:
-    """Cut a datagram into whole MAVLink frames, skipping garbage.
-
-    Returns the frames (v1 or v2, signed or not, CRC not yet checked) and the
-    number of garbage runs skipped.  Decoding each frame with
-    ``MAVLink.decode`` (which checks CRC and signature) is about twice as fast
-    as pymavlink's byte-by-byte ``parse_buffer`` for the same result.
-    """
-    frames: list[bytearray] = []
-    garbage = 0
-    i, n = 0, len(data)
-    skipping = False
-    while i < n:
-        magic = data[i]
-        if magic == 0xFD and i + 3 <= n:
-            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-        elif magic == 0xFE and i + 2 <= n:
-            size = 8 + data[i + 1]
-        else:
-            if not skipping:
-                garbage += 1
-                skipping = True
-            i += 1
-            continue
-        if i + size > n:
-            garbage += 1  # a truncated frame at the end of the datagram
-            break
-        frames.append(bytearray(data[i : i + size]))
-        skipping = False
-        i += size
-    return frames, garbage
 
 
 class MavlinkLink:
@@ -309,7 +299,7 @@ class MavlinkLink:
         self._mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         # The per-tick packets bypass pymavlink's message objects (see flight.wire).
-        self._codec = FrameCodec(self._mav, (138, 111, 82))
+        self._codec = FrameCodec(self._mav, _FAST_IN + _FAST_OUT)
         self._signing = signing_key is not None
         if signing_key is not None:
             configure_signing(self._mav, signing_key)
@@ -338,34 +328,46 @@ class MavlinkLink:
     def _decode_datagram(self, data: bytes) -> list[Event]:
         stats = self.stats
         stats.datagrams_received += 1
-        frames, garbage = split_frames(data)
+        if self._signing:
+            # With signing on every frame goes through pymavlink, which checks signatures.
+            frames, garbage = split_frames(data)
+            items: list[tuple[bytes | bytearray, Hot | None]] = [(frame, None) for frame in frames]
+        else:
+            items, garbage, bad_crc = self._codec.parse(data)
+            garbage += bad_crc
         stats.bad_packets += garbage
         events: list[Event] = []
+        logged: list[bytes] = []
         decode = self._mav.decode
-        # With signing on every frame goes through pymavlink, which checks signatures.
-        fast = None if self._signing else self._codec.unpack
-        for frame in frames:
-            if fast is not None:
+        for frame, hot in items:
+            if hot is None:
                 try:
-                    hot = fast(frame)
-                except BadFrame:
+                    msg = decode(bytearray(frame))
+                except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
+                    if self._signing and self._count_signing_rejects():
+                        continue
                     stats.bad_packets += 1
                     continue
-                if hot is not None:
-                    event = self._translate_hot(hot, frame)
+                msg_id = msg.get_msgId()  # BAD_DATA -1, UNKNOWN -2; .id is 0 on both
+                if msg_id < 0:
+                    stats.bad_packets += 1
+                    continue
+                logged.append(bytes(frame))
+                if msg_id in _FAST_IN:  # a signed (or MAVLink 1) copy of a fast-path message
+                    hot = (msg_id, msg.get_srcSystem(), msg.get_srcComponent(), _wire_values(msg))
+                else:
+                    event = self._translate(msg_id, msg)
                     if event is not None:
                         events.append(event)
                     continue
-            try:
-                msg = decode(frame)
-            except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
-                if self._signing and self._count_signing_rejects():
-                    continue
-                stats.bad_packets += 1
-                continue
-            event = self._translate(msg)
+            else:
+                logged.append(frame)  # type: ignore[arg-type]
+            event = self._translate_hot(hot)
             if event is not None:
                 events.append(event)
+        stats.packets_received += len(logged)
+        if self._tlog is not None:
+            self._tlog.write_many(logged)
         return events
 
     def _count_signing_rejects(self) -> bool:
@@ -435,73 +437,44 @@ class MavlinkLink:
             return None
         return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined, arg-type]
 
-    def _translate_hot(self, hot: tuple[int, int, int, tuple[Any, ...]], frame: bytearray) -> Event | None:
-        """The per-tick packets from :mod:`flight.wire` (ATT_POS_MOCAP, TIMESYNC) as events."""
-        stats = self.stats
-        stats.packets_received += 1
-        if self._tlog is not None:
-            self._tlog.write(bytes(frame))
-        msg_id, src_system, _, v = hot
+    def _translate_hot(self, hot: Hot) -> Event | None:
+        """A fast-path message (``_FAST_IN``) as an event, from its field values in wire order."""
+        msg_id, src_system, src_component, v = hot
         if self.target_system and src_system != self.target_system:
-            stats.foreign_packets += 1
+            self.stats.foreign_packets += 1
             return None
         if msg_id == 138:  # ATT_POS_MOCAP: time_usec, q[4], x, y, z, covariance[21] (NED)
             return MocapPose(v[0] * 1e-6, (v[6], v[5], -v[7]), quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
-        if v[0] == 0:  # TIMESYNC request: tc1, ts1
-            return TickRequest(int(v[1]))
-        return None
-
-    def _translate(self, msg: object) -> Event | None:
-        stats = self.stats
-        msg_id = msg.get_msgId()  # type: ignore[attr-defined]  # BAD_DATA -1, UNKNOWN -2; .id is 0 on both
-        if msg_id < 0:
-            stats.bad_packets += 1
-            return None
-        stats.packets_received += 1
-        if self._tlog is not None:
-            self._tlog.write(bytes(msg.get_msgbuf()))  # type: ignore[attr-defined]
-        src_system = msg.get_srcSystem()  # type: ignore[attr-defined]
-        if self.target_system and src_system != self.target_system:
-            stats.foreign_packets += 1
-            return None
-        m = msg  # pymavlink attribute access below; kept in this one function
-        if msg_id == 138 or msg_id == 331:  # ATT_POS_MOCAP, ODOMETRY
-            return self._pose(m)
-        if msg_id == 111:  # TIMESYNC
-            if m.tc1 == 0:  # type: ignore[attr-defined]
-                return TickRequest(int(m.ts1))  # type: ignore[attr-defined]
-            return None
-        if msg_id == 0:  # HEARTBEAT
-            if m.type in _GCS_TYPES or m.autopilot == _MAV_AUTOPILOT_INVALID:  # type: ignore[attr-defined]
+        if msg_id == 111:  # TIMESYNC: tc1, ts1; a request (tc1 = 0) is a lockstep tick
+            return TickRequest(int(v[1])) if v[0] == 0 else None
+        if msg_id == 31:  # ATTITUDE_QUATERNION: time_boot_ms, q1..q4, rates
+            return AttitudeReport(v[0] * 1e-3, quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
+        if msg_id == 32:  # LOCAL_POSITION_NED: time_boot_ms, x, y, z, vx, vy, vz
+            return LocalPosition(v[0] * 1e-3, (v[2], v[1], -v[3]), (v[5], v[4], -v[6]))
+        if msg_id == 0:  # HEARTBEAT: custom_mode, type, autopilot, base_mode, system_status, version
+            custom_mode, vehicle_type, autopilot, base_mode, system_status = v[:5]
+            if vehicle_type in _GCS_TYPES or autopilot == _MAV_AUTOPILOT_INVALID:
                 return None
             if not self.target_system:
                 self.target_system = src_system
-                self.target_component = msg.get_srcComponent()  # type: ignore[attr-defined]
-            return Heartbeat(
-                src_system,
-                msg.get_srcComponent(),  # type: ignore[attr-defined]
-                m.type,  # type: ignore[attr-defined]
-                m.autopilot,  # type: ignore[attr-defined]
-                m.base_mode,  # type: ignore[attr-defined]
-                m.custom_mode,  # type: ignore[attr-defined]
-                m.system_status,  # type: ignore[attr-defined]
-            )
+                self.target_component = src_component
+            return Heartbeat(src_system, src_component, vehicle_type, autopilot, base_mode, custom_mode, system_status)
+        if msg_id == 245:  # EXTENDED_SYS_STATE: vtol_state, landed_state
+            return LandedState(v[1])
+        if msg_id == 1:  # SYS_STATUS: present, enabled, health, load, voltage (mV), current, ..., remaining (%)
+            return SysStatus(v[2], v[4] / 1000.0, v[12], v[0])
+        return None
+
+    def _translate(self, msg_id: int, msg: object) -> Event | None:
+        """A message off the fast path (pymavlink's object) as an event."""
+        if self.target_system and msg.get_srcSystem() != self.target_system:  # type: ignore[attr-defined]
+            self.stats.foreign_packets += 1
+            return None
+        m = msg  # pymavlink attribute access below; kept in this one function
+        if msg_id == 331:  # ODOMETRY
+            return self._pose(m)
         if msg_id == 77:  # COMMAND_ACK
             return CommandAck(m.command, m.result)  # type: ignore[attr-defined]
-        if msg_id == 245:  # EXTENDED_SYS_STATE
-            return LandedState(m.landed_state)  # type: ignore[attr-defined]
-        if msg_id == 1:  # SYS_STATUS
-            return SysStatus(m.onboard_control_sensors_health, m.voltage_battery / 1000.0, m.battery_remaining,  # type: ignore[attr-defined]
-                             m.onboard_control_sensors_present)  # type: ignore[attr-defined]
-        if msg_id == 32:  # LOCAL_POSITION_NED
-            return LocalPosition(
-                m.time_boot_ms * 1e-3,  # type: ignore[attr-defined]
-                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
-                ned_to_enu((m.vx, m.vy, m.vz)),  # type: ignore[attr-defined]
-            )
-        if msg_id == 31:  # ATTITUDE_QUATERNION
-            q = (m.q1, m.q2, m.q3, m.q4)  # type: ignore[attr-defined]
-            return AttitudeReport(m.time_boot_ms * 1e-3, quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined]
         if msg_id == 253:  # STATUSTEXT
             return StatusText(m.severity, str(m.text))  # type: ignore[attr-defined]
         if msg_id == 22:  # PARAM_VALUE
@@ -513,19 +486,17 @@ class MavlinkLink:
         mav = self._mav
         packet = bytes(msg.pack(mav))  # type: ignore[attr-defined]
         mav.seq = (mav.seq + 1) % 256  # pack() leaves the sequence alone (mav.send() would advance it)
-        self._queue_packet(packet)
-
-    def _queue_packet(self, packet: bytes) -> None:
         self._outbox.append(packet)
-        if self._tlog is not None:
-            self._tlog.write(packet)
 
     def flush(self) -> None:
-        """Send every queued packet in one datagram."""
-        if self._outbox:
-            self._transport.send(b"".join(self._outbox))
-            self.stats.packets_sent += len(self._outbox)
-            self._outbox.clear()
+        """Send every queued packet in one datagram (and record them in the tlog)."""
+        outbox = self._outbox
+        if outbox:
+            self._transport.send(b"".join(outbox))
+            if self._tlog is not None:
+                self._tlog.write_many(outbox)
+            self.stats.packets_sent += len(outbox)
+            outbox.clear()
 
     def queue_heartbeat(self) -> None:
         """Our HEARTBEAT as an onboard controller (type 18, autopilot INVALID)."""
@@ -541,7 +512,7 @@ class MavlinkLink:
         packet = self._codec.pack(82, int(time_s * 1000.0) & 0xFFFFFFFF, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, thrust,
                                   self.target_system, self.target_component, _TYPE_MASK_ATTITUDE_THRUST)
         if packet is not None:
-            self._queue_packet(packet)
+            self._outbox.append(packet)
             return
         self._queue(
             self._mav.set_attitude_target_encode(
@@ -603,7 +574,7 @@ class MavlinkLink:
         """Answer a TIMESYNC request (our clock is the vehicle's in lockstep)."""
         packet = self._codec.pack(111, time_ns, time_ns)
         if packet is not None:
-            self._queue_packet(packet)
+            self._outbox.append(packet)
         else:
             self._queue(self._mav.timesync_encode(time_ns, time_ns))
 

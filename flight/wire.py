@@ -22,18 +22,27 @@ from pymavlink.dialects.v20 import common as mavlink2
 try:
     from fastcrc import crc16 as _crc16
 
-    def _x25(data: bytes | bytearray) -> int:
-        return int(_crc16.mcrf4xx(bytes(data)))
+    _mcrf4xx = _crc16.mcrf4xx
+
+    def _x25(data: bytes | bytearray | memoryview, initial: int | None = None) -> int:
+        return int(_mcrf4xx(data, initial))
 except ImportError:  # pragma: no cover - fastcrc is a declared dependency
 
-    def _x25(data: bytes | bytearray) -> int:
-        return int(mavlink2.x25crc(bytearray(data)).crc)
+    def _x25(data: bytes | bytearray | memoryview, initial: int | None = None) -> int:
+        crc = mavlink2.x25crc(b"")
+        if initial is not None:
+            crc.crc = initial
+        crc.accumulate(bytearray(data))
+        return int(crc.crc)
 
 
-__all__ = ["BadFrame", "FrameCodec"]
+__all__ = ["BadFrame", "FrameCodec", "Hot", "split_frames"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+
+Hot = tuple[int, int, int, tuple[Any, ...]]
+"""A frame on the fast path: ``(msg_id, system, component, values)``."""
 
 
 class BadFrame(ValueError):
@@ -41,7 +50,7 @@ class BadFrame(ValueError):
 
 
 class _Kind:
-    __slots__ = ("crc_extra", "msg_id", "size", "unpacker")
+    __slots__ = ("crc_extra", "extra", "msg_id", "size", "unpacker", "zeros")
 
     def __init__(self, msg_id: int) -> None:
         cls = mavlink2.mavlink_map[msg_id]
@@ -49,6 +58,63 @@ class _Kind:
         self.unpacker: struct.Struct = cls.unpacker
         self.size = cls.unpacker.size
         self.crc_extra = cls.crc_extra
+        self.extra = bytes((cls.crc_extra,))
+        self.zeros = bytes(self.size)
+
+
+def split_frames(data: bytes) -> tuple[list[bytearray], int]:
+    """Cut a datagram into whole MAVLink frames, skipping garbage.
+
+    Returns the frames (v1 or v2, signed or not, CRC not yet checked) and the
+    number of garbage runs skipped.  Decoding each frame with
+    ``MAVLink.decode`` (which checks CRC and signature) is about twice as fast
+    as pymavlink's byte-by-byte ``parse_buffer`` for the same result.
+    """
+    items, garbage, _ = _parse(data, {})
+    return [bytearray(frame) for frame, _ in items], garbage
+
+
+def _parse(data: bytes, kinds: dict[int, _Kind]) -> tuple[list[tuple[bytes, Hot | None]], int, int]:
+    items: list[tuple[bytes, Hot | None]] = []
+    garbage = bad = 0
+    i, n = 0, len(data)
+    view = memoryview(data)
+    skipping = False
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD and i + 3 <= n:
+            length = data[i + 1]
+            flags = data[i + 2]
+            size = 12 + length + (13 if flags & 1 else 0)
+        elif magic == 0xFE and i + 2 <= n:
+            length = flags = -1
+            size = 8 + data[i + 1]
+        else:
+            if not skipping:
+                garbage += 1
+                skipping = True
+            i += 1
+            continue
+        if i + size > n:
+            garbage += 1  # a truncated frame at the end of the datagram
+            break
+        skipping = False
+        hot = None
+        kind = kinds.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)) if flags == 0 else None
+        if kind is not None:
+            end = i + 10 + length
+            if _x25(kind.extra, _x25(view[i + 1 : end])) != data[end] | (data[end + 1] << 8):
+                bad += 1
+                i += size
+                continue
+            if length == kind.size:
+                values = kind.unpacker.unpack_from(data, i + 10)
+            else:  # MAVLink 2 drops trailing zero bytes (and a newer sender may add extensions)
+                values = kind.unpacker.unpack((data[i + 10 : end] + kind.zeros)[: kind.size])
+            hot = (kind.msg_id, data[i + 5], data[i + 6], values)
+        items.append((data[i : i + size], hot))
+        i += size
+    return items, garbage, bad
 
 
 class FrameCodec:
@@ -67,7 +133,19 @@ class FrameCodec:
         self._mav = mav
         self._kinds = {i: _Kind(i) for i in msg_ids}
 
-    def unpack(self, frame: bytearray) -> tuple[int, int, int, tuple[Any, ...]] | None:
+    def parse(self, data: bytes) -> tuple[list[tuple[bytes, Hot | None]], int, int]:
+        """Cut a datagram into frames and unpack those on the fast path.
+
+        Returns ``(items, garbage, bad)``: one ``(frame, hot)`` per whole frame in
+        order, where ``hot`` is the frame unpacked as :meth:`unpack` does, or
+        ``None`` for a frame to decode with pymavlink (signed, MAVLink 1, not on
+        the fast path; wrap it in a ``bytearray`` for ``MAVLink.decode``); the
+        garbage runs skipped (as :func:`split_frames`); and the fast-path frames
+        dropped for a bad CRC (not in ``items``).
+        """
+        return _parse(data, self._kinds)
+
+    def unpack(self, frame: bytes | bytearray) -> Hot | None:
         """``(msg_id, system, component, values)`` of an unsigned MAVLink 2 frame on the fast path.
 
         ``values`` are the fields flattened in wire order (the order of the
@@ -79,26 +157,12 @@ class FrameCodec:
         BadFrame
             The CRC does not match.
         """
-        if frame[0] != 0xFD or frame[2] != 0:
+        if len(frame) < 12 or frame[0] != 0xFD or frame[2] != 0 or len(frame) != 12 + frame[1]:
             return None
-        msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
-        kind = self._kinds.get(msg_id)
-        if kind is None:
-            return None
-        length = frame[1]
-        end = 10 + length
-        if len(frame) != end + 2:
-            return None
-        check = bytearray(frame[1:end])
-        check.append(kind.crc_extra)
-        if _x25(check) != (frame[end] | (frame[end + 1] << 8)):
-            raise BadFrame(f"bad CRC in message {msg_id}")
-        payload = bytes(frame[10:end])
-        if length < kind.size:
-            payload += bytes(kind.size - length)
-        elif length > kind.size:
-            payload = payload[: kind.size]
-        return msg_id, frame[5], frame[6], kind.unpacker.unpack(payload)
+        items, _, bad = _parse(bytes(frame), self._kinds)
+        if bad:
+            raise BadFrame(f"bad CRC in message {frame[7] | (frame[8] << 8) | (frame[9] << 16)}")
+        return items[0][1] if items else None
 
     def pack(self, msg_id: int, *values: Any) -> bytes | None:
         """The frame of ``msg_id`` with ``values`` in wire order; ``None`` when signing is on."""
@@ -106,15 +170,8 @@ class FrameCodec:
         if mav.signing.sign_outgoing:
             return None
         kind = self._kinds[msg_id]
-        payload = kind.unpacker.pack(*values)
-        length = len(payload)
-        while length > 1 and payload[length - 1] == 0:
-            length -= 1  # MAVLink 2 truncates trailing zero bytes
+        payload = kind.unpacker.pack(*values).rstrip(b"\0") or b"\0"  # MAVLink 2 truncates trailing zero bytes
         seq = mav.seq
         mav.seq = (seq + 1) % 256
-        frame = bytearray(_HEADER.pack(0xFD, length, 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16))
-        frame += payload[:length]
-        check = bytearray(frame[1:])
-        check.append(kind.crc_extra)
-        frame += _CRC.pack(_x25(check))
-        return bytes(frame)
+        frame = _HEADER.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16) + payload
+        return frame + _CRC.pack(_x25(kind.extra, _x25(memoryview(frame)[1:])))

@@ -33,6 +33,7 @@ from flight.link import (
     TlogWriter,
     wait_for,
 )
+from flight.signing import configure_signing
 from flight.transport import UdpTransport, memory_pair, parse_address
 
 WAIT_S = 2.0  # upper bound for a loopback datagram; never reached when things work
@@ -266,6 +267,41 @@ def test_that_the_other_vehicle_messages_are_translated_to_enu_and_si(udp: tuple
     assert attitude.time_s == pytest.approx(2.6)
     assert_same_rotation(attitude.attitude, q_from_euler_wxyz(0.0, 0.0, 90 * DEG))  # ENU yaw 90 = north
     assert text == StatusText(4, "Failsafe enabled")
+
+
+def test_that_signed_frames_give_the_same_events_as_the_unsigned_fast_path() -> None:
+    # Fixture: the same messages, once unsigned (tuple fast path) and once signed
+    # (pymavlink checks the signature; the values then take the same translation).
+    key = bytes(range(32))
+    plain_vehicle, plain_link = memory_pair()
+    signed_vehicle, signed_link = memory_pair()
+    ours_plain = MavlinkLink(plain_link)
+    ours_signed = MavlinkLink(signed_link, signing_key=key)
+    plain = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    signed = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    configure_signing(signed, key)
+    q_ned = q_from_euler_wxyz(0.1, -0.2, 0.3).tolist()
+
+    def messages(m: object) -> list[object]:
+        return [
+            m.heartbeat_encode(2, 12, 157, 393216, 4),  # type: ignore[attr-defined]
+            m.att_pos_mocap_encode(1_234_567, q_ned, 1.0, 2.0, -3.0),  # type: ignore[attr-defined]
+            m.timesync_encode(0, 5_000_000),  # type: ignore[attr-defined]
+            m.extended_sys_state_encode(0, 2),  # type: ignore[attr-defined]
+            m.sys_status_encode(1, 2, 0b1111, 500, 12_150, -1, 87, 0, 0, 0, 0, 0, 0),  # type: ignore[attr-defined]
+            m.local_position_ned_encode(2_500, 1.0, 2.0, -3.0, 0.1, 0.2, -0.3),  # type: ignore[attr-defined]
+            m.attitude_quaternion_encode(2_600, *q_ned, 0.0, 0.0, 0.0),  # type: ignore[attr-defined]
+        ]
+
+    plain_vehicle.send(b"".join(bytes(msg.pack(plain)) for msg in messages(plain)))  # type: ignore[attr-defined]
+    signed_vehicle.send(b"".join(bytes(msg.pack(signed)) for msg in messages(signed)))  # type: ignore[attr-defined]
+    # Test
+    fast = ours_plain.poll(WAIT_S)
+    slow = ours_signed.poll(WAIT_S)
+    # Assert
+    assert len(fast) == 7
+    assert fast == slow
+    assert ours_signed.stats.packets_received == ours_plain.stats.packets_received == 7
 
 
 def test_that_a_timesync_request_is_a_tick_and_a_reply_is_not(udp: tuple[MavlinkLink, Vehicle]) -> None:

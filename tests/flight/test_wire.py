@@ -69,3 +69,34 @@ def test_that_a_corrupted_frame_is_refused_and_others_fall_back() -> None:
     with pytest.raises(BadFrame):
         codec.unpack(bad)
     assert codec.unpack(heartbeat) is None  # not on the fast path: pymavlink decodes it
+
+
+def test_that_parse_splits_a_datagram_and_unpacks_only_the_fast_path_frames() -> None:
+    # Fixture: garbage, a fast-path frame, a frame pymavlink must decode, a
+    # corrupted fast-path frame, and a truncated tail.
+    _, reference, codec = _pair()
+    tick = bytes(reference.timesync_encode(0, 99).pack(reference))
+    heartbeat = bytes(reference.heartbeat_encode(2, 12, 0, 0, 3).pack(reference))
+    corrupted = bytearray(reference.timesync_encode(0, 100).pack(reference))
+    corrupted[12] ^= 0xFF
+    data = b"junk" + tick + heartbeat + bytes(corrupted) + tick[:5]
+    # Test
+    items, garbage, bad = codec.parse(data)
+    # Assert
+    assert [frame for frame, _ in items] == [tick, heartbeat]
+    assert [hot for _, hot in items] == [(111, 7, 191, (0, 99)), None]
+    assert (garbage, bad) == (2, 1)
+
+
+@given(values=st.tuples(st.integers(0, 2**32 - 1), *([floats] * 6)))
+def test_that_a_truncated_payload_unpacks_zero_filled_like_pymavlink(values: tuple) -> None:  # type: ignore[type-arg]
+    # Fixture: LOCAL_POSITION_NED with trailing zeros, which MAVLink 2 drops on the wire.
+    _, reference, _ = _pair()
+    codec = FrameCodec(reference, (32,))
+    frame = bytearray(reference.local_position_ned_encode(*values).pack(reference))
+    # Test
+    _, _, _, got = codec.unpack(frame)  # type: ignore[misc]
+    decoded = reference.decode(bytearray(frame))
+    # Assert
+    expected = (decoded.time_boot_ms, decoded.x, decoded.y, decoded.z, decoded.vx, decoded.vy, decoded.vz)
+    assert all(a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, expected, strict=True))
