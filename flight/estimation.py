@@ -61,35 +61,42 @@ class EstimatedState:
     age_s: float
 
 
-class _AxisFilter:
-    """Constant-velocity Kalman filter on one axis (plain floats, hot path)."""
+class _Filter:
+    """Constant-velocity Kalman filter on x, y and z (plain floats, hot path).
 
-    __slots__ = ("p", "p00", "p01", "p11", "v")
+    The three axes see the same capture times and noise, so their 2x2
+    covariances, and gains, are equal: kept and computed once.
+    """
 
-    def __init__(self, position: float, velocity_var: float, position_var: float) -> None:
-        self.p = position
-        self.v = 0.0
+    __slots__ = ("p00", "p01", "p11", "px", "py", "pz", "vx", "vy", "vz")
+
+    def __init__(self, position: Vector3, velocity_var: float, position_var: float) -> None:
+        self.px, self.py, self.pz = position
+        self.vx = self.vy = self.vz = 0.0
         self.p00 = position_var
         self.p01 = 0.0
         self.p11 = velocity_var
 
-    def predict(self, dt: float, q: float) -> None:
-        # x <- F x with F = [[1, dt], [0, 1]]; P <- F P F' + Q (white-acceleration Q).
-        self.p += self.v * dt
+    def step(self, dt: float, q: float, r: float, z: Vector3) -> None:
+        """Predict over ``dt`` (white-acceleration noise ``q``), then correct with position ``z`` (variance ``r``)."""
+        # x <- F x with F = [[1, dt], [0, 1]]; P <- F P F' + Q.
+        px = self.px + self.vx * dt
+        py = self.py + self.vy * dt
+        pz = self.pz + self.vz * dt
         dt2 = dt * dt
         p00 = self.p00 + dt * (2.0 * self.p01 + dt * self.p11) + q * dt2 * dt2 * 0.25
         p01 = self.p01 + dt * self.p11 + q * dt2 * dt * 0.5
-        self.p11 += q * dt2
-        self.p00, self.p01 = p00, p01
-
-    def correct(self, z: float, r: float) -> None:
-        s = self.p00 + r
-        k0 = self.p00 / s
-        k1 = self.p01 / s
-        innovation = z - self.p
-        self.p += k0 * innovation
-        self.v += k1 * innovation
-        p00, p01, p11 = self.p00, self.p01, self.p11
+        p11 = self.p11 + q * dt2
+        s = p00 + r
+        k0 = p00 / s
+        k1 = p01 / s
+        ix, iy, iz = z[0] - px, z[1] - py, z[2] - pz
+        self.px = px + k0 * ix
+        self.py = py + k0 * iy
+        self.pz = pz + k0 * iz
+        self.vx += k1 * ix
+        self.vy += k1 * iy
+        self.vz += k1 * iz
         self.p00 = (1.0 - k0) * p00
         self.p01 = (1.0 - k0) * p01
         self.p11 = p11 - k1 * p01
@@ -105,7 +112,7 @@ class PoseEstimator:
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self._config = config or EstimatorConfig()
-        self._axes: tuple[_AxisFilter, _AxisFilter, _AxisFilter] | None = None
+        self._filter: _Filter | None = None
         self._last_capture_s = 0.0
         self._last_receive_s = 0.0
         self._attitude: Quaternion = (1.0, 0.0, 0.0, 0.0)
@@ -114,7 +121,7 @@ class PoseEstimator:
     @property
     def initialized(self) -> bool:
         """Whether at least one pose has been received."""
-        return self._axes is not None
+        return self._filter is not None
 
     @property
     def last_receive_s(self) -> float:
@@ -139,19 +146,13 @@ class PoseEstimator:
         cfg = self._config
         r = cfg.measurement_noise_m * cfg.measurement_noise_m
         q = cfg.acceleration_noise_m_s2 * cfg.acceleration_noise_m_s2
-        if self._axes is None:
-            self._axes = (
-                _AxisFilter(position_m[0], 1.0, r),
-                _AxisFilter(position_m[1], 1.0, r),
-                _AxisFilter(position_m[2], 1.0, r),
-            )
+        if self._filter is None:
+            self._filter = _Filter(position_m, 1.0, r)
         else:
             dt = capture_time_s - self._last_capture_s
             if dt <= 0.0:
                 return  # stale or duplicated sample: ignore, never rewind
-            for axis, z in zip(self._axes, position_m):
-                axis.predict(dt, q)
-                axis.correct(z, r)
+            self._filter.step(dt, q, r, position_m)
         self._last_capture_s = capture_time_s
         self._last_receive_s = receive_time_s
         self._attitude = attitude
@@ -169,17 +170,17 @@ class PoseEstimator:
         RuntimeError
             No pose has been received yet.
         """
-        if self._axes is None:
+        f = self._filter
+        if f is None:
             raise RuntimeError("no pose received yet")
         age = max(0.0, time_s - self._last_receive_s)
-        ax, ay, az = self._axes
         if age > 0.0:
             h = 0.5 * age * age
             a0, a1, a2 = acceleration_m_s2
-            position = (ax.p + ax.v * age + a0 * h, ay.p + ay.v * age + a1 * h, az.p + az.v * age + a2 * h)
-            velocity = (ax.v + a0 * age, ay.v + a1 * age, az.v + a2 * age)
+            position = (f.px + f.vx * age + a0 * h, f.py + f.vy * age + a1 * h, f.pz + f.vz * age + a2 * h)
+            velocity = (f.vx + a0 * age, f.vy + a1 * age, f.vz + a2 * age)
         else:
-            position, velocity = (ax.p, ay.p, az.p), (ax.v, ay.v, az.v)
+            position, velocity = (f.px, f.py, f.pz), (f.vx, f.vy, f.vz)
         return EstimatedState(
             time_s=time_s,
             position_m=position,
@@ -190,7 +191,7 @@ class PoseEstimator:
         )
 
     def position_std_m(self) -> float:
-        """Largest per-axis position standard deviation of the filter, m (inf before any pose)."""
-        if self._axes is None:
+        """Position standard deviation of the filter per axis, m (inf before any pose)."""
+        if self._filter is None:
             return math.inf
-        return math.sqrt(max(a.p00 for a in self._axes))
+        return math.sqrt(self._filter.p00)
