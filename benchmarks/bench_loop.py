@@ -4,7 +4,9 @@ Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the
 
 * Lockstep speed: simulated seconds per wall second flying hover and
   trajectory 2 against the emulator process at 200 Hz mocap/control and 1 kHz
-  physics, full UDP round trip (process start-up excluded).  Reference, same
+  physics, full UDP round trip (process start-up excluded), with the hand-off
+  ``flight fly --speed max`` picks (busy-poll on two cores) and with both
+  processes sharing one core (what a set speed, or a one-core machine, gets).  Reference, same
   run: a bare pymavlink ping-pong over the same loopback (one ATT_POS_MOCAP +
   TIMESYNC out, one SET_ATTITUDE_TARGET + TIMESYNC back, no physics, no
   control), the floor any lockstep design on this codec and socket pays.
@@ -34,7 +36,7 @@ _PAIRS = 3
 sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
-from flight.runner import RunOptions, fly
+from flight.runner import Handoff, RunOptions, fly, lockstep_handoff
 from flight.viewer import (
     LOCKSTEP_PERIOD_S,
     REALTIME_PERIOD_S,
@@ -61,12 +63,14 @@ def _rerun_sinks(rerun: bool, out: Path, label: str, *, lockstep: bool) -> list[
 
 
 def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
-                   hold_s: float | None = None, tag: str = "") -> tuple[float, float, int]:
+                   hold_s: float | None = None, tag: str = "", handoff: Handoff | None = None) -> tuple[float, float, int]:
     mission = _mission_at(name, rate_hz)
     if hold_s is not None:
         mission = dataclasses.replace(mission, hold_s=hold_s)
-    label = f"{name}-{rate_hz:g}" + (f"-hold{hold_s:g}" if hold_s is not None else "") + ("-rerun" if rerun else "") + tag
-    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / label), sinks=_rerun_sinks(rerun, out, label, lockstep=True))
+    label = (f"{name}-{rate_hz:g}" + (f"-hold{hold_s:g}" if hold_s is not None else "") + ("-rerun" if rerun else "")
+             + (f"-{handoff}" if handoff else "") + tag)
+    summary = fly(mission, RunOptions(lockstep=True, speed=None, run_dir=out / label, handoff=handoff),
+                  sinks=_rerun_sinks(rerun, out, label, lockstep=True))
     ticks = summary["samples"]
     return summary["duration_s"], summary["wall_time_s"], ticks
 
@@ -140,6 +144,15 @@ def raw_latency(samples: int) -> list[float]:
     return out
 
 
+def _other_runnable() -> int:
+    """Runnable processes besides this one (Linux /proc/loadavg), 0 where unknown."""
+    try:
+        running = Path("/proc/loadavg").read_text().split()[3].split("/")[0]
+    except (OSError, IndexError):
+        return 0
+    return max(int(running) - 1, 0)
+
+
 def _pct(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
@@ -147,13 +160,20 @@ def _pct(values: list[float], q: float) -> float:
 
 def main() -> None:
     out = Path("/tmp") / f"bench-loop-{int(time.time())}"
+    busy = _other_runnable()
+    if busy:
+        print(f"note: {busy} other runnable process(es) on this machine; lockstep figures will be low")
+    default = lockstep_handoff(True, None)
     print("Lockstep speed (200 Hz mocap/control, 1 kHz physics, UDP round trip, start-up excluded)")
-    print(f"{'mission':<14}{'sim s':>8}{'wall s':>8}{'x real time':>13}{'us/tick':>9}{'raw us/tick':>13}{'ratio':>7}")
+    print(f"{'mission':<14}{'hand-off':<13}{'sim s':>8}{'wall s':>8}{'x real time':>13}{'us/tick':>9}{'raw us/tick':>13}{'ratio':>7}")
+    handoffs: list[Handoff] = [default] + [h for h in ("shared-core",) if h != default]  # type: ignore[list-item]
     for name in ("hover", "trajectory2"):
-        sim_s, wall_s, ticks = lockstep_speed(name, 200.0, out)
-        raw = raw_ping_pong(min(ticks, 5000))
-        per_tick = wall_s / max(ticks, 1)
-        print(f"{name:<14}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
+        for handoff in handoffs:
+            sim_s, wall_s, ticks = lockstep_speed(name, 200.0, out, handoff=handoff)
+            raw = raw_ping_pong(min(ticks, 5000))
+            per_tick = wall_s / max(ticks, 1)
+            print(f"{name:<14}{handoff:<13}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}"
+                  f"{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
     # 60 s hovers, bare and with --rerun-save, alternated and summed (see the latency note below).
     totals = {False: [0.0, 0.0, 0], True: [0.0, 0.0, 0]}
     for k in range(_PAIRS):
