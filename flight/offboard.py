@@ -78,7 +78,7 @@ from flight.sinks import FlightSink
 from flight.trajectory import Setpoint, Trajectory, quintic
 from flight.vehicle import VehicleProfile
 
-__all__ = ["FlightConfig", "FlightResult", "OffboardFlight", "Outcome", "Phase", "SAMPLE_COLUMNS", "SafetyOptions"]
+__all__ = ["SAMPLE_COLUMNS", "FlightConfig", "FlightResult", "OffboardFlight", "Outcome", "Phase", "SafetyOptions"]
 
 log = logging.getLogger(__name__)
 

@@ -133,7 +133,7 @@ def test_that_a_refused_mode_or_arm_aborts_cleanly_and_says_why(mission_file: Ca
 
 @pytest.mark.slow
 def test_that_an_autopilot_that_never_becomes_armable_times_out_with_a_countdown(mission_file: Callable[..., Path], tmp_path: Path) -> None:
-    with emulator("--lockstep", "--speed", "max", "--autopilot", "ardupilot", "--estimator-delay", "1000") as (address, out):
+    with emulator("--lockstep", "--speed", "max", "--autopilot", "ardupilot", "--estimator-delay", "1000") as (address, _):
         summary = fly(load_mission(mission_file()), RunOptions(connect=address, lockstep=True, speed=None, run_dir=tmp_path / "r"))
     assert summary["outcome"] == "PREFLIGHT_FAILED"
     text = events(summary)
@@ -147,7 +147,7 @@ def test_that_a_dry_run_checks_everything_and_arms_nothing(tmp_path: Path, missi
     with emulator("--lockstep", "--speed", "max") as (address, out):
         proc = subprocess.run([sys.executable, "-m", "flight", "fly", str(mission_file()), "--connect", address, "--lockstep",
                                "--speed", "max", "--dry-run", "--run-dir", str(tmp_path / "run")],
-                              capture_output=True, text=True, timeout=120)
+                              check=False, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["outcome"] == "DRY_RUN"
@@ -272,10 +272,10 @@ def test_that_signing_rejects_unsigned_strangers_and_flies_signed(tmp_path: Path
 def test_that_an_unsigned_flight_to_a_signing_vehicle_never_connects(tmp_path: Path, mission_file: Callable[..., Path]) -> None:
     key = tmp_path / "key.bin"
     key.write_bytes(os.urandom(32))
-    with emulator("--lockstep", "--speed", "max", "--signing-key", str(key)) as (address, out):
+    with emulator("--lockstep", "--speed", "max", "--signing-key", str(key)) as (address, _):
         proc = subprocess.run([sys.executable, "-m", "flight", "fly", str(mission_file()), "--connect", address, "--lockstep",
                                "--speed", "max", "--connect-timeout", "2", "--run-dir", str(tmp_path / "run")],
-                              capture_output=True, text=True, timeout=60)
+                              check=False, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 3
     assert "nothing answered" in proc.stderr
 
@@ -305,7 +305,7 @@ def test_that_poses_from_a_separate_mocap_port_fly_and_are_forwarded(tmp_path: P
 
 @pytest.mark.slow
 def test_that_the_autopilot_pose_source_flies_on_local_position(tmp_path: Path, mission_file: Callable[..., Path]) -> None:
-    with emulator("--lockstep", "--speed", "max", "--autopilot", "ardupilot") as (address, out):
+    with emulator("--lockstep", "--speed", "max", "--autopilot", "ardupilot") as (address, _):
         summary = fly_connected(mission_file(), address, tmp_path / "run", pose_source="autopilot")
     assert summary["outcome"] == "COMPLETED", events(summary)
     assert "setup: MAV_CMD_SET_MESSAGE_INTERVAL LOCAL_POSITION_NED at 100 Hz: ACCEPTED" in events(summary)
@@ -332,7 +332,7 @@ def test_that_mavproxy_arms_the_ardupilot_emulator_and_climbs(tmp_path: Path) ->
     watch.bind(("127.0.0.1", 0))
     watch_port = watch.getsockname()[1]
     watch.close()
-    with emulator("--autopilot", "ardupilot", "--estimator-delay", "1", "--mocap-rate", "50") as (address, out):
+    with emulator("--autopilot", "ardupilot", "--estimator-delay", "1", "--mocap-rate", "50") as (address, _):
         mavproxy = subprocess.Popen(
             [sys.executable, _mavproxy_script(), f"--master=udpout:{address}", f"--out=udp:127.0.0.1:{watch_port}",
              "--default-modules=mode,arm,cmdlong,param", f"--state-basedir={tmp_path}", "--streamrate=10"],

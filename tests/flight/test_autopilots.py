@@ -134,7 +134,7 @@ def test_that_a_signing_link_rejects_and_counts_unsigned_and_wrongly_signed_pack
     assert (link.stats.unsigned_rejected, link.stats.bad_signatures) == (1, 1)
     time.sleep(0.001)  # pymavlink records a stream's timestamp even from a bad signature: sign later
     good = MavlinkLink(theirs, system_id=1, component_id=1, signing_key=key)
-    good._queue(good._mav.heartbeat_encode(2, 12, 157, 393216, 4))  # noqa: SLF001 - a vehicle-type heartbeat
+    good._queue(good._mav.heartbeat_encode(2, 12, 157, 393216, 4))
     good.flush()
     (heartbeat,) = link.poll(0.0)
     assert heartbeat.autopilot == 12  # type: ignore[union-attr]
