@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,8 +68,8 @@ MIN_PHYSICS_RATE_HZ = 500.0
 (_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ) = range(11)
 (_ARM, _KYAW, _FMAX, _DT, _EH, _EF) = range(11, 17)
 _PARAMS = 17
-# Layout of the state array: position 0-2, velocity 3-5, quaternion 6-9, rates 10-12,
-# rotor thrusts 13-16, on_ground 17 (0.0 or 1.0).
+# Layout of the state tuple the kernel takes and returns: position 0-2, velocity 3-5,
+# quaternion 6-9, rates 10-12, rotor thrusts 13-16, on_ground 17 (0.0 or 1.0).
 _STATE = 18
 
 
@@ -130,14 +131,47 @@ class RigidBodyState:
         return f[0] + f[1] + f[2] + f[3]
 
 
+def _state_builder() -> Callable[[tuple[float, ...]], RigidBodyState]:
+    """A function making the :class:`RigidBodyState` of a kernel state tuple (layout ``_STATE``).
+
+    It writes the slots through their descriptors instead of calling the
+    dataclass ``__init__``, which sets each field with ``object.__setattr__``
+    (twice the time on the emulator's hot path).  The result is the same
+    frozen object.
+    """
+    new = object.__new__
+    cls = RigidBodyState
+    fields = ("position_m", "velocity_m_s", "attitude", "angular_velocity_rad_s", "rotor_thrust_n", "on_ground")
+    set_position, set_velocity, set_attitude, set_rates, set_rotors, set_ground = (
+        cls.__dict__[name].__set__ for name in fields
+    )
+
+    def build(v: tuple[float, ...]) -> RigidBodyState:
+        state = new(cls)
+        set_position(state, (v[0], v[1], v[2]))
+        set_velocity(state, (v[3], v[4], v[5]))
+        set_attitude(state, (v[6], v[7], v[8], v[9]))
+        set_rates(state, (v[10], v[11], v[12]))
+        set_rotors(state, (v[13], v[14], v[15], v[16]))
+        set_ground(state, v[17] != 0.0)
+        return state
+
+    return build
+
+
+_state_from_tuple = _state_builder()
+
+
 class Quadrotor:
     """An X-configuration quadrotor with its onboard attitude loop: a pure step function.
 
     ``advance(state, setpoint, duration_s)`` returns the state ``duration_s`` later; it
-    reads no clock and keeps no state between calls, so the same inputs always give
-    the same output.  The first ``advance`` of a process compiles (or loads from the
-    on-disk cache) the numba kernels; call :func:`compile_kernels` at start-up to pay
-    that cost up front.
+    reads no clock and the result depends on the arguments alone, so the same inputs
+    always give the same output.  (The one thing kept between calls is the kernel's
+    form of the last state returned, so that a caller stepping on from it, as the
+    emulator does every tick, skips converting it back.)  The first ``advance`` of a
+    process compiles (or loads from the on-disk cache) the numba kernels; call
+    :func:`compile_kernels` at start-up to pay that cost up front.
 
     Parameters
     ----------
@@ -153,7 +187,7 @@ class Quadrotor:
         (:meth:`AttitudeGains.for_profile`).
     """
 
-    __slots__ = ("_gains", "_params", "gains", "physics_rate_hz", "profile", "wind_m_s")
+    __slots__ = ("_gains", "_last", "_params", "gains", "physics_rate_hz", "profile", "wind_m_s")
 
     def __init__(
         self,
@@ -190,6 +224,8 @@ class Quadrotor:
         params[_EF] = decay_factor(dt, profile.motor_time_constant_s)
         self._params = params
         self._gains = self.gains.as_array()
+        # The last state returned and the kernel tuple it was made from (see the class docstring).
+        self._last: tuple[RigidBodyState, tuple[float, ...]] | None = None
 
     @property
     def physics_dt_s(self) -> float:
@@ -288,31 +324,27 @@ class Quadrotor:
             yaw_rate = 0.0 if setpoint.yaw_rate_rad_s is None else float(setpoint.yaw_rate_rad_s)
             if not math.isfinite(yaw_rate):
                 raise ValueError(f"setpoint yaw rate must be finite, got {yaw_rate}")
-        x = np.array(
-            (
+        last = self._last
+        if last is not None and last[0] is state:
+            x = last[1]  # the state came from the previous call: its kernel form is at hand
+        else:
+            x = (
                 *state.position_m,
                 *state.velocity_m_s,
                 *state.attitude,
                 *state.angular_velocity_rad_s,
                 *state.rotor_thrust_n,
                 1.0 if state.on_ground else 0.0,
-            ),
-            dtype=np.float64,
-        )
-        if x.shape != (_STATE,):
-            raise ValueError("state has fields of the wrong length")
+            )
+            if len(x) != _STATE:
+                raise ValueError("state has fields of the wrong length")
+            x = tuple([float(c) for c in x])
         out = _advance(
             x, self._params, self._gains, sw, sx, sy, sz, thrust_n, yaw_rate, armed, steps
         )
-        v = out.tolist()
-        return RigidBodyState(
-            position_m=(v[0], v[1], v[2]),
-            velocity_m_s=(v[3], v[4], v[5]),
-            attitude=(v[6], v[7], v[8], v[9]),
-            angular_velocity_rad_s=(v[10], v[11], v[12]),
-            rotor_thrust_n=(v[13], v[14], v[15], v[16]),
-            on_ground=v[17] != 0.0,
-        )
+        result = _state_from_tuple(out)
+        self._last = (result, out)
+        return result
 
 
 def compile_kernels() -> None:
@@ -326,9 +358,7 @@ def compile_kernels() -> None:
     params[_MASS] = 1.0
     params[_JX : _JZ + 1] = 1.0
     params[_ARM] = params[_KYAW] = params[_FMAX] = params[_DT] = 1e-3
-    x = np.zeros(_STATE)
-    x[6] = 1.0
-    x[17] = 1.0
+    x = (0.0,) * 6 + (1.0,) + (0.0,) * 10 + (1.0,)
     _advance(x, params, np.ones(13), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
 
 
@@ -395,7 +425,7 @@ def _make_advance(fingerprint: int) -> Any:
 
     @njit(cache=True)
     def _advance(
-        x0: np.ndarray,
+        x0: tuple[float, ...],
         p: np.ndarray,
         gains: np.ndarray,
         sw: float,
@@ -406,10 +436,10 @@ def _make_advance(fingerprint: int) -> Any:
         yaw_rate: float,
         armed: bool,
         steps: int,
-    ) -> np.ndarray:
-        """``steps`` physics steps from state array ``x0`` (layout ``_STATE``); a new array."""
+    ) -> tuple[float, ...]:
+        """``steps`` physics steps from the state tuple ``x0`` (layout ``_STATE``), as a new tuple."""
         if fingerprint < 0:  # never true: ties numba's cache key to the helper modules
-            return x0.copy()
+            return x0
         px, py, pz = x0[0], x0[1], x0[2]
         vx, vy, vz = x0[3], x0[4], x0[5]
         qw, qx, qy, qz = x0[6], x0[7], x0[8], x0[9]
@@ -514,14 +544,11 @@ def _make_advance(fingerprint: int) -> Any:
                     wx = wy = wz = 0.0
                     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
                     qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
-        out = np.empty(_STATE)
-        out[0], out[1], out[2] = px, py, pz
-        out[3], out[4], out[5] = vx, vy, vz
-        out[6], out[7], out[8], out[9] = qw, qx, qy, qz
-        out[10], out[11], out[12] = wx, wy, wz
-        out[13], out[14], out[15], out[16] = f0, f1, f2, f3
-        out[17] = 1.0 if grounded else 0.0
-        return out
+        # A tuple, not an array: boxing 18 floats costs less than an array and its .tolist().
+        return (
+            px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, f0, f1, f2, f3,
+            1.0 if grounded else 0.0,
+        )  # fmt: skip
 
     return _advance
 
