@@ -35,6 +35,7 @@ traffic both ways (fault injection for link-loss tests).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,7 +58,7 @@ from flight.wire import FrameCodec
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
-from sim_vehicle.mocap import MocapConfig, MocapModel
+from sim_vehicle.mocap import MocapConfig, MocapModel, PoseSample
 
 __all__ = ["EmulatorConfig", "EmulatorServer", "EmulatorStats", "VehicleSim"]
 
@@ -75,6 +76,7 @@ _DATA_STREAMS = {0: ("SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSI
                  2: ("SYS_STATUS", "EXTENDED_SYS_STATE"), 6: ("LOCAL_POSITION_NED",), 10: ("ATTITUDE",)}
 # AUTOPILOT_VERSION capabilities: PARAM_FLOAT 2, COMMAND_INT 8, SET_ATTITUDE_TARGET 64, MAVLINK2 8192.
 _CAPABILITIES = 2 | 8 | 64 | 8192
+_NO_ATTITUDE = (0.0, 0.0, 0.0, 0.0)  # SET_ATTITUDE_TARGET with an all-zero quaternion (rates only)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,7 +189,7 @@ class VehicleSim:
     def tick(self) -> None:
         """Advance one communication period: autopilot decides, physics integrates, mocap captures."""
         setpoint = self.autopilot.control(self.time_s, self.state)
-        self.state = self.quad.advance(self.state, setpoint, self._tick_s)
+        self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
         self.tick_index += 1
         self.mocap.capture(self.time_s, self.state)
 
@@ -231,7 +233,9 @@ class EmulatorServer:
         self._duration_s = duration_s
         self._mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
         self._mav.robust_parsing = True
-        self._codec = FrameCodec(self._mav, (82, 111, 138))
+        # The tuple fast path (flight.wire): the commands and TIMESYNC in, the mocap
+        # pose, TIMESYNC and the default telemetry streams out.
+        self._codec = FrameCodec(self._mav, (82, 111, 138, 31, 32, 245, 1, 0))
         # ATT_POS_MOCAP carries the mocap model's own noise as its covariance (upper
         # triangle of the 6x6 pose covariance, row-major: x, y, z, roll, pitch, yaw).
         pv, av = config.mocap.position_noise_m ** 2, config.mocap.attitude_noise_rad ** 2
@@ -248,6 +252,8 @@ class EmulatorServer:
         self._outbox: list[bytes] = []
         self._next_send: dict[str, float] = {name: 0.0 for name, _ in config.streams}
         self._periods = {name: 1.0 / rate for name, rate in config.streams}
+        self._next_due = min(self._next_send.values(), default=math.inf)  # the earliest of _next_send
+        self._outages = tuple(config.link_outages)
         self._awaiting_ns: int | None = None
         self._peer_silent = False
         self.stats = EmulatorStats()
@@ -270,65 +276,64 @@ class EmulatorServer:
 
     def _flush(self) -> None:
         if self._outbox:
-            if self._in_outage():
+            if self._outages and self._in_outage():
                 self.stats.outage_dropped += len(self._outbox)
             else:
                 self._transport.send(b"".join(self._outbox))
             self._outbox.clear()
 
     def _in_outage(self) -> bool:
+        """Whether a scheduled link outage holds now (callers skip the call when none is scheduled)."""
         t = self.sim.time_s
-        return any(start <= t < start + duration for start, duration in self.config.link_outages)
+        return any(start <= t < start + duration for start, duration in self._outages)
 
-    def _handle_hot(self, hot: tuple[int, int, int, tuple[Any, ...]], now: float, own: int) -> bool:
-        """SET_ATTITUDE_TARGET or TIMESYNC as tuples; True if it was the awaited tick reply."""
-        self.stats.packets_received += 1
-        msg_id, _, _, v = hot
-        if msg_id == 82:  # time_boot_ms, q[4], body rates[3], thrust, target system, component, type_mask
-            if v[9] not in (0, own):
-                self.stats.foreign_packets += 1
-                return False
-            q = (v[1], v[2], v[3], v[4])
-            self.sim.autopilot.on_attitude_target(now, v[11], quaternion_ned_frd_to_enu_flu(q) if any(q) else (0.0, 0.0, 0.0, 0.0), v[8])
-            return False
-        if msg_id == 111:  # tc1, ts1
-            if v[0] != 0:
-                return self._awaiting_ns is not None and v[1] == self._awaiting_ns
-            self._queue(self._mav.timesync_encode(int(now * 1e9), v[1]))  # a peer's own request: answer like PX4
-            return False
-        return False
+    def _decode(self, data: bytes) -> list[Any]:
+        """The packets of a datagram, in order: fast-path tuples (``Hot``) and pymavlink messages.
+
+        Unsigned links cut the datagram and unpack the per-tick packets in one pass
+        (:meth:`FrameCodec.parse`); with a key every frame goes through pymavlink,
+        which checks the signature.
+        """
+        stats = self.stats
+        mav = self._mav
+        signing = mav.signing
+        messages: list[Any] = []
+        if signing.secret_key is None:
+            items, garbage, bad_crc = self._codec.parse(data)
+            stats.bad_packets += garbage + bad_crc
+            for frame, hot in items:
+                if hot is not None:
+                    messages.append(hot)
+                    continue
+                try:
+                    messages.append(mav.decode(bytearray(frame)))
+                except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
+                    stats.bad_packets += 1
+            return messages
+        frames, garbage = split_frames(data)
+        stats.bad_packets += garbage
+        for raw in frames:
+            try:
+                messages.append(mav.decode(raw))
+            except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
+                # pymavlink counts a wrong signature in both badsig_count and reject_count.
+                if signing.reject_count > stats.unsigned_rejected + stats.bad_signatures:
+                    stats.unsigned_rejected = signing.reject_count - signing.badsig_count
+                    stats.bad_signatures = signing.badsig_count
+                    continue
+                stats.bad_packets += 1
+        return messages
 
     def _handle_datagram(self, data: bytes) -> bool:
         """Apply every packet of a datagram; True if it held the awaited tick reply."""
-        if self._in_outage():
-            self.stats.outage_dropped += 1
+        stats = self.stats
+        if self._outages and self._in_outage():
+            stats.outage_dropped += 1
             return False
-        frames, garbage = split_frames(data)
-        self.stats.bad_packets += garbage
-        messages: list[Any] = []
-        signing = self._mav.signing
-        # Unsigned links take the tuple fast path for the per-tick packets (flight.wire);
-        # with a key every frame goes through pymavlink, which checks the signature.
-        fast = self._codec.unpack if signing.secret_key is None else None
-        for frame in frames:
-            try:
-                if fast is not None:
-                    hot = fast(frame)
-                    if hot is not None:
-                        messages.append(hot)
-                        continue
-                messages.append(self._mav.decode(frame))
-            except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
-                # pymavlink counts a wrong signature in both badsig_count and reject_count.
-                if signing.secret_key is not None and signing.reject_count > (
-                        self.stats.unsigned_rejected + self.stats.bad_signatures):
-                    self.stats.unsigned_rejected = signing.reject_count - signing.badsig_count
-                    self.stats.bad_signatures = signing.badsig_count
-                    continue
-                self.stats.bad_packets += 1
+        messages = self._decode(data)
         if not self._peer_locked:
             # Signing: the first correctly signed packet chooses the peer.
-            if any(m.get_signed() for m in messages):  # type: ignore[attr-defined]  # verified, or decode raised
+            if any(m.get_signed() for m in messages):  # verified, or decode raised
                 self._transport.lock_peer()
                 self._peer_locked = True
             else:
@@ -338,50 +343,72 @@ class EmulatorServer:
         now = sim.time_s
         own = self.config.system_id
         for msg in messages:
-            if isinstance(msg, tuple):
-                replied = self._handle_hot(msg, now, own) or replied
+            if msg.__class__ is tuple:
+                # The fast path: the tick's SET_ATTITUDE_TARGET and TIMESYNC reply (or a
+                # telemetry-shaped packet from the peer, which is only counted).
+                stats.packets_received += 1
+                msg_id, _, _, v = msg
+                if msg_id == 82:  # time_boot_ms, q[4], body rates[3], thrust, target system, component, type_mask
+                    if v[9] != 0 and v[9] != own:
+                        stats.foreign_packets += 1
+                        continue
+                    q = (v[1], v[2], v[3], v[4])
+                    sim.autopilot.on_attitude_target(
+                        now, v[11], quaternion_ned_frd_to_enu_flu(q) if v[1] or v[2] or v[3] or v[4] else _NO_ATTITUDE, v[8])
+                elif msg_id == 111:  # tc1, ts1
+                    if v[0] != 0:
+                        if v[1] == self._awaiting_ns:
+                            replied = True
+                    else:  # a peer's own request: answer like PX4
+                        self._queue(self._mav.timesync_encode(int(now * 1e9), v[1]))
                 continue
-            msg_id = msg.get_msgId()
-            if msg_id < 0:
-                self.stats.bad_packets += 1
-                continue
-            self.stats.packets_received += 1
-            m = msg
-            if msg_id == 82:  # SET_ATTITUDE_TARGET
-                if m.target_system not in (0, own):  # type: ignore[attr-defined]
-                    self.stats.foreign_packets += 1
-                    continue
-                q = quaternion_ned_frd_to_enu_flu(tuple(m.q)) if any(m.q) else (0.0, 0.0, 0.0, 0.0)  # type: ignore[attr-defined]
-                sim.autopilot.on_attitude_target(now, m.type_mask, q, m.thrust)  # type: ignore[attr-defined]
-            elif msg_id == 111:  # TIMESYNC
-                if m.tc1 != 0 and self._awaiting_ns is not None and m.ts1 == self._awaiting_ns:  # type: ignore[attr-defined]
-                    replied = True
-                elif m.tc1 == 0:  # a peer's own timesync request: answer it like PX4
-                    self._queue(self._mav.timesync_encode(int(now * 1e9), m.ts1))  # type: ignore[attr-defined]
-            elif msg_id == 76:  # COMMAND_LONG
-                if m.target_system not in (0, own):  # type: ignore[attr-defined]
-                    self.stats.foreign_packets += 1
-                    continue
-                params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)  # type: ignore[attr-defined]
-                result = self._command(now, m.command, params)  # type: ignore[attr-defined]
-                self._queue(self._mav.command_ack_encode(m.command, result))  # type: ignore[attr-defined]
-                if m.command in (512, 520) and result == 0 and (m.command == 520 or int(params[0]) == 148):  # type: ignore[attr-defined]
-                    self._queue_autopilot_version()
-            elif msg_id in (20, 21, 23):  # PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET
-                if m.target_system in (0, own):  # type: ignore[attr-defined]
-                    self._param_request(msg_id, m)
-            elif msg_id == 11:  # SET_MODE (MAVProxy on ArduPilot, older tools)
-                if m.target_system in (0, own) and m.base_mode & 1:  # type: ignore[attr-defined]
-                    self._set_mode_message(now, m.custom_mode)  # type: ignore[attr-defined]
-            elif msg_id == 66:  # REQUEST_DATA_STREAM
-                if m.target_system in (0, own):  # type: ignore[attr-defined]
-                    rate = m.req_message_rate if m.start_stop else 0  # type: ignore[attr-defined]
-                    for name in _DATA_STREAMS.get(m.req_stream_id, ()):  # type: ignore[attr-defined]
-                        self._set_rate(name, float(rate))
-            elif msg_id in (102, 331):  # VISION_POSITION_ESTIMATE, ODOMETRY into the estimator
-                self.stats.vision_received += 1
-        self._queue_statustexts()
+            replied = self._handle_message(msg, now, own) or replied
+        if sim.autopilot.statustexts:
+            self._queue_statustexts()
         return replied
+
+    def _handle_message(self, m: Any, now: float, own: int) -> bool:
+        """Apply one pymavlink message; True if it was the awaited tick reply."""
+        msg_id = m.get_msgId()
+        if msg_id < 0:
+            self.stats.bad_packets += 1
+            return False
+        self.stats.packets_received += 1
+        sim = self.sim
+        if msg_id == 82:  # SET_ATTITUDE_TARGET
+            if m.target_system not in (0, own):
+                self.stats.foreign_packets += 1
+                return False
+            q = quaternion_ned_frd_to_enu_flu(tuple(m.q)) if any(m.q) else _NO_ATTITUDE
+            sim.autopilot.on_attitude_target(now, m.type_mask, q, m.thrust)
+        elif msg_id == 111:  # TIMESYNC
+            if m.tc1 != 0 and self._awaiting_ns is not None and m.ts1 == self._awaiting_ns:
+                return True
+            if m.tc1 == 0:  # a peer's own timesync request: answer it like PX4
+                self._queue(self._mav.timesync_encode(int(now * 1e9), m.ts1))
+        elif msg_id == 76:  # COMMAND_LONG
+            if m.target_system not in (0, own):
+                self.stats.foreign_packets += 1
+                return False
+            params = (m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7)
+            result = self._command(now, m.command, params)
+            self._queue(self._mav.command_ack_encode(m.command, result))
+            if m.command in (512, 520) and result == 0 and (m.command == 520 or int(params[0]) == 148):
+                self._queue_autopilot_version()
+        elif msg_id in (20, 21, 23):  # PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET
+            if m.target_system in (0, own):
+                self._param_request(msg_id, m)
+        elif msg_id == 11:  # SET_MODE (MAVProxy on ArduPilot, older tools)
+            if m.target_system in (0, own) and m.base_mode & 1:
+                self._set_mode_message(now, m.custom_mode)
+        elif msg_id == 66:  # REQUEST_DATA_STREAM
+            if m.target_system in (0, own):
+                rate = m.req_message_rate if m.start_stop else 0
+                for name in _DATA_STREAMS.get(m.req_stream_id, ()):
+                    self._set_rate(name, float(rate))
+        elif msg_id in (102, 331):  # VISION_POSITION_ESTIMATE, ODOMETRY into the estimator
+            self.stats.vision_received += 1
+        return False
 
     def _queue_statustexts(self) -> None:
         texts = self.sim.autopilot.statustexts
@@ -413,10 +440,12 @@ class EmulatorServer:
         if rate_hz <= 0:
             self._periods.pop(name, None)
             self._next_send.pop(name, None)
+            self._next_due = min(self._next_send.values(), default=math.inf)
             return
         # Telemetry leaves with the ticks: no faster than the tick rate.
         self._periods[name] = max(1.0 / rate_hz, self.config.tick_s)
         self._next_send.setdefault(name, self.sim.time_s)
+        self._next_due = min(self._next_send.values())
 
     def _set_mode_message(self, now: float, custom_mode: int) -> None:
         ap = self.sim.autopilot
@@ -458,38 +487,72 @@ class EmulatorServer:
     def _queue_tick_messages(self) -> None:
         sim = self.sim
         t = sim.time_s
+        poses = sim.mocap.due(t)
+        if poses:
+            self._queue_poses(poses)
+        if sim.autopilot.statustexts:
+            self._queue_statustexts()
+        if t + 1e-9 >= self._next_due:
+            next_send, periods = self._next_send, self._periods
+            for name, next_t in next_send.items():
+                if t + 1e-9 >= next_t:
+                    next_send[name] = next_t + periods[name]
+                    self._queue_telemetry(name, t)
+            self._next_due = min(next_send.values(), default=math.inf)
+
+    def _queue_poses(self, poses: list[PoseSample]) -> None:
+        covariance = self._mocap_covariance
+        mocap_transport = self._mocap_transport
         mocap_out: list[bytes] = []
-        for pose in sim.mocap.due(t):
+        for pose in poses:
             x, y, z = enu_to_ned(pose.position_m)
-            stamp = int(round(pose.capture_time_s * 1e6))
+            stamp = round(pose.capture_time_s * 1e6)
             q = quaternion_enu_flu_to_ned_frd(pose.attitude)
-            if self._mocap_transport is None:
-                if not self._queue_fast(138, stamp, *q, x, y, z, *self._mocap_covariance):
-                    self._queue(self._mav.att_pos_mocap_encode(stamp, q, x, y, z, self._mocap_covariance))
+            if mocap_transport is None:
+                packet = self._codec.pack(138, stamp, *q, x, y, z, *covariance)
+                if packet is not None:
+                    self._outbox.append(packet)
+                else:  # signing: pymavlink signs it
+                    self._queue(self._mav.att_pos_mocap_encode(stamp, q, x, y, z, covariance))
             else:
-                msg = self._mocap_mav.att_pos_mocap_encode(stamp, q, x, y, z, self._mocap_covariance)
+                msg = self._mocap_mav.att_pos_mocap_encode(stamp, q, x, y, z, covariance)
                 mocap_out.append(bytes(msg.pack(self._mocap_mav)))
                 self._mocap_mav.seq = (self._mocap_mav.seq + 1) % 256
             self.stats.poses_sent += 1
-        if mocap_out and self._mocap_transport is not None:
+        if mocap_out and mocap_transport is not None:
             # A separate mocap system: its own port, sent before the tick that follows it.
-            self._mocap_transport.send(b"".join(mocap_out))
-        if sim.autopilot.statustexts:
-            self._queue_statustexts()
-        for name, next_t in self._next_send.items():
-            if t + 1e-9 >= next_t:
-                self._next_send[name] = next_t + self._periods[name]
-                self._queue_telemetry(name, t)
+            mocap_transport.send(b"".join(mocap_out))
 
     def _queue_telemetry(self, name: str, t: float) -> None:
         ap, s = self.sim.autopilot, self.sim.state
         mav = self._mav
         boot_ms = int(t * 1000.0)
-        if name == "HEARTBEAT":
-            self._queue(mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, ap.mav_autopilot, ap.base_mode, ap.custom_mode, ap.system_status))
+        # The default streams take the tuple fast path (values in wire order, see
+        # flight.wire); pymavlink packs them when signing, and packs the others.
+        if name == "ATTITUDE_QUATERNION":
+            p, q_, r = s.angular_velocity_rad_s
+            qw, qx, qy, qz = quaternion_enu_flu_to_ned_frd(s.attitude)
+            if not self._queue_fast(31, boot_ms, qw, qx, qy, qz, p, -q_, -r, 0.0, 0.0, 0.0, 0.0):
+                self._queue(mav.attitude_quaternion_encode(boot_ms, qw, qx, qy, qz, p, -q_, -r))
+        elif name == "LOCAL_POSITION_NED":
+            x, y, z = enu_to_ned(s.position_m)
+            vx, vy, vz = enu_to_ned(s.velocity_m_s)
+            if not self._queue_fast(32, boot_ms, x, y, z, vx, vy, vz):
+                self._queue(mav.local_position_ned_encode(boot_ms, x, y, z, vx, vy, vz))
+        elif name == "EXTENDED_SYS_STATE":
+            if not self._queue_fast(245, 0, ap.landed_state):
+                self._queue(mav.extended_sys_state_encode(0, ap.landed_state))
         elif name == "SYS_STATUS":
             health = _SENSORS if ap.armable(t) else _SENSORS & ~_PREARM
-            self._queue(mav.sys_status_encode(_SENSORS, _SENSORS, health, 250, 16200, -1, self.config.battery_pct, 0, 0, 0, 0, 0, 0))
+            battery = self.config.battery_pct
+            # present, enabled, health, load, voltage, current, drop rate, errors x5, remaining, extended x3
+            if not self._queue_fast(1, _SENSORS, _SENSORS, health, 250, 16200, -1, 0, 0, 0, 0, 0, 0, battery, 0, 0, 0):
+                self._queue(mav.sys_status_encode(_SENSORS, _SENSORS, health, 250, 16200, -1, battery, 0, 0, 0, 0, 0, 0))
+        elif name == "HEARTBEAT":
+            mode, base, status = ap.custom_mode, ap.base_mode, ap.system_status
+            # custom_mode, type, autopilot, base_mode, system_status, mavlink_version
+            if not self._queue_fast(0, mode, _MAV_TYPE_QUADROTOR, ap.mav_autopilot, base, status, 3):
+                self._queue(mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, ap.mav_autopilot, base, mode, status))
         elif name == "ATTITUDE":
             roll, pitch, yaw = euler_from_quaternion(quaternion_enu_flu_to_ned_frd(s.attitude))
             p, q_, r = s.angular_velocity_rad_s
@@ -504,15 +567,6 @@ class EmulatorServer:
             nan_cov = [float("nan")] + [0.0] * 20
             self._queue(mav.odometry_encode(int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(s.attitude),
                                             vx, vy, vz, p, -q_, -r, nan_cov, nan_cov, 0, 8, 100))
-        elif name == "EXTENDED_SYS_STATE":
-            self._queue(mav.extended_sys_state_encode(0, ap.landed_state))
-        elif name == "ATTITUDE_QUATERNION":
-            p, q_, r = s.angular_velocity_rad_s
-            self._queue(mav.attitude_quaternion_encode(boot_ms, *quaternion_enu_flu_to_ned_frd(s.attitude), p, -q_, -r))
-        elif name == "LOCAL_POSITION_NED":
-            x, y, z = enu_to_ned(s.position_m)
-            vx, vy, vz = enu_to_ned(s.velocity_m_s)
-            self._queue(mav.local_position_ned_encode(boot_ms, x, y, z, vx, vy, vz))
 
     # --------------------------------------------------------------------- loop
     def run(self) -> EmulatorStats:
@@ -529,22 +583,29 @@ class EmulatorServer:
                 break
         wall_start = time.monotonic()
         sim = self.sim
+        stats = self.stats
         tick_s = self.config.tick_s
+        duration_s = self._duration_s
+        pack = self._codec.pack
+        outbox = self._outbox
         while not self.stop_requested:
-            if self._duration_s is not None and sim.time_s >= self._duration_s:
+            if duration_s is not None and sim.time_s >= duration_s:
                 break
             sim.tick()
-            self.stats.ticks += 1
+            stats.ticks += 1
             z = sim.state.position_m[2]
             self.max_height_m = max(self.max_height_m, z)
             self._queue_tick_messages()
-            if self._lockstep and self._in_outage():
-                self._outbox.clear()  # the radio is out: nothing leaves, nothing is awaited
+            if self._lockstep and self._outages and self._in_outage():
+                outbox.clear()  # the radio is out: nothing leaves, nothing is awaited
                 self._drain_outage()
             elif self._lockstep:
-                self._awaiting_ns = int(round(sim.time_s * 1e9))
-                if not self._queue_fast(111, 0, self._awaiting_ns):
-                    self._queue(self._mav.timesync_encode(0, self._awaiting_ns))
+                awaiting = self._awaiting_ns = round(sim.time_s * 1e9)
+                packet = pack(111, 0, awaiting)
+                if packet is not None:
+                    outbox.append(packet)
+                else:  # signing: pymavlink signs it
+                    self._queue(self._mav.timesync_encode(0, awaiting))
                 self._flush()
                 self._await_reply(wall_start, tick_s)
             else:
@@ -553,7 +614,7 @@ class EmulatorServer:
                 self._serve_until(wall_start + sim.time_s / (self._speed or 1.0))
                 self._flush()
         self._flush()
-        return self.stats
+        return stats
 
     def _drain_outage(self) -> None:
         while True:
@@ -580,19 +641,22 @@ class EmulatorServer:
         # failsafes run at a human pace instead of freezing the simulation.
         limit = tick_s if self._peer_silent else self._lockstep_timeout_s
         deadline = time.monotonic() + limit
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                self.stats.lockstep_timeouts += 1
-                self._peer_silent = True
-                break
+        # The first wait is the whole limit, the same every tick, so the transport
+        # need not change its socket's timeout (a system call) for it.
+        remaining = limit
+        while remaining > 0:
             try:
                 data = self._transport.receive(remaining)
             except LinkTimeout:
-                continue
-            if self._handle_datagram(data):
-                self._peer_silent = False
-                break
+                pass
+            else:
+                if self._handle_datagram(data):
+                    self._peer_silent = False
+                    break
+            remaining = deadline - time.monotonic()
+        else:
+            self.stats.lockstep_timeouts += 1
+            self._peer_silent = True
         self._awaiting_ns = None
         if self._speed is not None:
             lag = wall_start + self.sim.time_s / self._speed - time.monotonic()
