@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_euler
+from flight.frames import Quaternion, quaternion_from_euler
 from flight.vehicle import GRAVITY_M_S2
 from sim_vehicle.autopilot import (
     MAV_PARAM_TYPE_INT32,
@@ -94,7 +94,8 @@ class ArduCopterAutopilot(Px4Autopilot):
         if self.mode not in (GUIDED, GUIDED_NOGPS):
             self.setpoints_ignored += 1
             return
-        norm = math.sqrt(sum(c * c for c in attitude))
+        w, x, y, z = attitude
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         rate_bits = type_mask & 7
         if type_mask & 64 or abs(norm - 1.0) > 1e-3 or rate_bits not in (0, 7) or type_mask & 128 or not math.isfinite(thrust):
             # Rejected: Guided re-initialises (level, zero climb).
@@ -168,7 +169,7 @@ class ArduCopterAutopilot(Px4Autopilot):
                 and state.on_ground and not self._guided_climbing(time_s):
             self._disarm(time_s, "auto-disarm: DISARM_DELAY on the ground")
         if not self.armed:
-            self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+            self._hold_attitude = state.attitude
             return None
         if self.mode == LAND:
             if state.on_ground:
@@ -178,7 +179,7 @@ class ArduCopterAutopilot(Px4Autopilot):
             return self._hold_height(state, self._takeoff_alt_m)
         if self.mode in (GUIDED, GUIDED_NOGPS):
             if self._setpoint is not None and self.offboard_signal_ok(time_s):
-                self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+                self._hold_attitude = state.attitude
                 return self._guided(state, self._setpoint)
             if self._guided_fresh:
                 self._guided_fresh = False

@@ -105,7 +105,9 @@ class Px4Autopilot:
         self._armed_time_s = 0.0
         self._ground_since_s: float | None = None
         self._has_flown = False
-        self._hold_yaw_rad = 0.0
+        # The attitude whose yaw is held when the autopilot flies by itself (the yaw is
+        # worked out only when needed, not on every tick that tracks it).
+        self._hold_attitude: Quaternion = (1.0, 0.0, 0.0, 0.0)
         self.events: list[tuple[float, str]] = []
         self.setpoints_received = 0
         self.setpoints_ignored = 0
@@ -168,6 +170,11 @@ class Px4Autopilot:
             return 3
         return 5 if self.failsafe else 4
 
+    @property
+    def _hold_yaw_rad(self) -> float:
+        """Yaw to hold, rad (ENU): that of the attitude at the last tick that tracked it."""
+        return euler_from_quaternion(self._hold_attitude)[2]
+
     def offboard_signal_ok(self, time_s: float) -> bool:
         """Whether the attitude-setpoint stream is alive (PX4's offboardCheck)."""
         return time_s - self._setpoint_time_s < self._loss_timeout_s
@@ -178,12 +185,13 @@ class Px4Autopilot:
     # ------------------------------------------------------------------ inputs
     def on_attitude_target(self, time_s: float, type_mask: int, attitude: Quaternion, thrust: float) -> None:
         """A SET_ATTITUDE_TARGET arrived (attitude already converted to FLU in ENU)."""
-        if type_mask & 128 or type_mask & 64:
+        if type_mask & 192:  # ATTITUDE_IGNORE 128, THROTTLE_IGNORE 64
             # Rate-only or thrust-less setpoints: not modelled; since PX4 PR 27627 a
             # thrust-less setpoint is no proof of life either.
             self.setpoints_ignored += 1
             return
-        norm = math.sqrt(sum(c * c for c in attitude))
+        w, x, y, z = attitude
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
         if not math.isfinite(norm) or norm < 1e-6 or not math.isfinite(thrust):
             self.setpoints_ignored += 1
             return
@@ -283,11 +291,11 @@ class Px4Autopilot:
         """What the onboard attitude loop holds now; ``None`` means motors off."""
         self._update_landed(time_s, state)
         if not self.armed:
-            self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+            self._hold_attitude = state.attitude
             return None
         if self.main_mode == MAIN_OFFBOARD and not self.failsafe:
             if self.offboard_signal_ok(time_s) and self._setpoint is not None:
-                self._hold_yaw_rad = euler_from_quaternion(state.attitude)[2]
+                self._hold_attitude = state.attitude
                 return self._setpoint
             self.failsafe = True
             self._event(time_s, "failsafe: offboard setpoints lost, descending to land")
