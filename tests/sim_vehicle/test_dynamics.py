@@ -360,6 +360,39 @@ def test_that_advancing_in_pieces_equals_advancing_at_once(nano: VehicleProfile)
     assert once == pieces
 
 
+def test_that_a_step_from_the_last_result_equals_a_step_from_an_equal_copy(nano: VehicleProfile) -> None:
+    # Fixture: the quadrotor keeps the kernel form of its last result; a copy is not that object.
+    quad = Quadrotor(nano)
+    setpoint = AttitudeSetpoint(quaternion_from_euler(0.2, -0.1, 0.4), 0.7, 0.3)
+    last = quad.advance_steps(quad.initial_state(), setpoint, 300)
+    copy = dataclasses.replace(last, on_ground=bool(last.on_ground))
+    other = Quadrotor(nano)
+
+    # Test
+    from_last = quad.advance_steps(last, setpoint, 7)
+    from_copy = quad.advance_steps(copy, setpoint, 7)
+    from_fresh = other.advance_steps(copy, setpoint, 7)
+
+    # Assert: same state, and a proper frozen RigidBodyState.
+    assert copy is not last and copy == last
+    assert from_last == from_copy == from_fresh
+    assert type(from_last) is RigidBodyState and hash(from_last) == hash(from_copy)
+    assert all(type(v) is float for v in from_last.position_m + from_last.rotor_thrust_n)
+    assert type(from_last.on_ground) is bool
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        from_last.position_m = (0.0, 0.0, 0.0)  # type: ignore[misc]
+
+
+def test_that_integer_state_fields_are_taken_as_floats(nano: VehicleProfile) -> None:
+    # Fixture
+    quad = Quadrotor(nano)
+    setpoint = AttitudeSetpoint((1, 0, 0, 0), 0.6)
+    ints = RigidBodyState((0, 0, 2), (0, 0, 0), (1, 0, 0, 0), (0, 0, 0), (0, 0, 0, 0), False)  # type: ignore[arg-type]
+
+    # Test / Assert
+    assert quad.advance(ints, setpoint, 0.05) == quad.advance(airborne((0.0, 0.0, 2.0)), setpoint, 0.05)
+
+
 def test_that_durations_round_to_whole_physics_steps(nano: VehicleProfile) -> None:
     # Fixture
     quad = Quadrotor(nano, physics_rate_hz=500.0)
