@@ -6,10 +6,12 @@ Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the
   trajectory 2 against the emulator process at 200 Hz mocap/control and 1 kHz
   physics, full UDP round trip (process start-up excluded), with the hand-off
   ``flight fly --speed max`` picks (busy-poll on two cores) and with both
-  processes sharing one core (what a set speed, or a one-core machine, gets).  Reference, same
-  run: a bare pymavlink ping-pong over the same loopback (one ATT_POS_MOCAP +
-  TIMESYNC out, one SET_ATTITUDE_TARGET + TIMESYNC back, no physics, no
-  control), the floor any lockstep design on this codec and socket pays.
+  processes sharing one core (what a set speed, or a one-core machine, gets).
+  Reference, same run and same hand-off: a bare pymavlink ping-pong between two
+  processes over loopback (one ATT_POS_MOCAP + TIMESYNC out, one
+  SET_ATTITUDE_TARGET + TIMESYNC back through pymavlink's own encode and
+  parse_buffer, no physics, no control): the floor of a lockstep loop written
+  the obvious way on this codec and socket.
 * Latency: real-time mode at 200 Hz, time from the pose datagram's arrival to
   the command datagram's send, median and p99.  Reference, same run: the same
   measure for a bare echo that parses the pose and packs a command.
@@ -22,10 +24,11 @@ Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the
 from __future__ import annotations
 
 import dataclasses
+import os
 import socket
 import statistics
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -75,38 +78,66 @@ def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
     return summary["duration_s"], summary["wall_time_s"], ticks
 
 
-def raw_ping_pong(ticks: int) -> float:
-    """Wall seconds per round trip of a bare pymavlink lockstep exchange over loopback UDP."""
+_ECHO = r"""
+import socket, sys
+from pymavlink.dialects.v20 import common as mavlink2
+port, ticks, spin = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
+b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+b.bind(("127.0.0.1", 0))
+b.sendto(b"hello", ("127.0.0.1", port))
+mav = mavlink2.MAVLink(None, 1, 191)
+for _ in range(ticks + 1):
+    while True:
+        try:
+            data, addr = b.recvfrom(65535, socket.MSG_DONTWAIT if spin else 0)
+            break
+        except BlockingIOError:
+            pass
+    ts = mav.parse_buffer(data)[-1].ts1
+    out = mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(mav)
+    out += mav.timesync_encode(ts, ts).pack(mav)
+    b.sendto(out, addr)
+"""
+
+
+def raw_ping_pong(ticks: int, handoff: Handoff) -> float:
+    """Wall seconds per round trip of a bare pymavlink lockstep exchange between two processes.
+
+    The other process echoes each ATT_POS_MOCAP + TIMESYNC with a SET_ATTITUDE_TARGET +
+    TIMESYNC reply, with the same hand-off as the flight (both polling, or one core).
+    """
     a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     a.bind(("127.0.0.1", 0))
-    b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    b.bind(("127.0.0.1", 0))
-    addr_a, addr_b = a.getsockname(), b.getsockname()
-
-    def echo() -> None:
-        mav = mavlink2.MAVLink(None, 1, 191)
-        for _ in range(ticks):
-            data, _ = b.recvfrom(65535)
-            msgs = mav.parse_buffer(data)
-            ts = msgs[-1].ts1
-            out = mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(mav)
-            out += mav.timesync_encode(ts, ts).pack(mav)
-            b.sendto(out, addr_a)
-
-    thread = threading.Thread(target=echo)
-    thread.start()
-    mav = mavlink2.MAVLink(None, 1, 1)
-    start = time.perf_counter()
-    for k in range(ticks):
-        out = mav.att_pos_mocap_encode(k, [1, 0, 0, 0], 0.0, 0.0, -1.0).pack(mav)
-        out += mav.timesync_encode(0, k + 1).pack(mav)
-        a.sendto(out, addr_b)
-        data, _ = a.recvfrom(65535)
-        mav.parse_buffer(data)
-    elapsed = time.perf_counter() - start
-    thread.join()
-    a.close()
-    b.close()
+    spin = handoff == "busy-poll"
+    echo = subprocess.Popen([sys.executable, "-c", _ECHO, str(a.getsockname()[1]), str(ticks), "1" if spin else "0"])
+    saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    try:
+        _, peer = a.recvfrom(65535)
+        if handoff == "shared-core" and saved is not None:
+            core = {max(saved)}
+            os.sched_setaffinity(0, core)
+            os.sched_setaffinity(echo.pid, core)
+        mav = mavlink2.MAVLink(None, 1, 1)
+        start = 0.0
+        for k in range(ticks + 1):
+            if k == 1:
+                start = time.perf_counter()  # the first exchange pays the echo's warm-up
+            out = mav.att_pos_mocap_encode(k, [1, 0, 0, 0], 0.0, 0.0, -1.0).pack(mav)
+            out += mav.timesync_encode(0, k + 1).pack(mav)
+            a.sendto(out, peer)
+            while True:
+                try:
+                    data, _ = a.recvfrom(65535, socket.MSG_DONTWAIT if spin else 0)
+                    break
+                except BlockingIOError:
+                    pass
+            mav.parse_buffer(data)
+        elapsed = time.perf_counter() - start
+    finally:
+        echo.wait(timeout=30)
+        a.close()
+        if saved is not None:
+            os.sched_setaffinity(0, saved)
     return elapsed / ticks
 
 
@@ -170,7 +201,7 @@ def main() -> None:
     for name in ("hover", "trajectory2"):
         for handoff in handoffs:
             sim_s, wall_s, ticks = lockstep_speed(name, 200.0, out, handoff=handoff)
-            raw = raw_ping_pong(min(ticks, 5000))
+            raw = raw_ping_pong(min(ticks, 5000), handoff)
             per_tick = wall_s / max(ticks, 1)
             print(f"{name:<14}{handoff:<13}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}"
                   f"{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
@@ -184,7 +215,7 @@ def main() -> None:
             total[1] += wall_s
             total[2] += ticks
     for rerun, (sim_s, wall_s, ticks) in totals.items():
-        raw = raw_ping_pong(min(int(ticks), 5000))
+        raw = raw_ping_pong(min(int(ticks), 5000), default)
         per_tick = wall_s / max(ticks, 1)
         label = "hover60 x3" + (" rrd" if rerun else "")
         print(f"{label:<14}{sim_s:8.1f}{wall_s:8.2f}{sim_s / wall_s:13.1f}{per_tick * 1e6:9.1f}{raw * 1e6:13.1f}{per_tick / raw:7.2f}")
