@@ -76,7 +76,7 @@ from flight.link import (
 )
 from flight.sinks import FlightSink
 from flight.trajectory import Setpoint, Trajectory, quintic
-from flight.vehicle import VehicleProfile
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 
 __all__ = ["SAMPLE_COLUMNS", "FlightConfig", "FlightResult", "OffboardFlight", "Outcome", "Phase", "SafetyOptions"]
 
@@ -85,6 +85,7 @@ log = logging.getLogger(__name__)
 _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
                   MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
 _GUID_OPTIONS_THRUST = 8
+_ON_FLOOR_M = 0.03  # below this estimated height a vehicle with less thrust than weight rests on the floor
 _MAV_PARAM_TYPE_INT32 = 6
 _ARDUPILOT_SPEED_UP_CM_S, _ARDUPILOT_SPEED_DN_CM_S = 250.0, 150.0  # WPNAV_SPEED_UP/DN defaults
 
@@ -315,7 +316,8 @@ class OffboardFlight:
         self._result = FlightResult(trajectory=trajectory)
         self._pose_period = 1.0 / config.expected_pose_rate_hz
         self._coasting = False
-        self._last_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        # The acceleration the last thrust command makes: the estimator's input.
+        self._input_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.interrupt_requested = False
         self._safety = safety
         self._profile: AutopilotProfile | None = None
@@ -520,7 +522,7 @@ class OffboardFlight:
         return pose_arrived
 
     def _pose(self, capture_s: float, now: float, position_m: tuple[float, float, float], attitude: Quaternion) -> None:
-        self._estimator.update(capture_s, now, position_m, attitude)
+        self._estimator.update(capture_s, now, position_m, attitude, self._input_acceleration)
         self._poses += 1
         if self.phase is Phase.PREFLIGHT:
             if self._preflight_first_s is None:
@@ -946,8 +948,9 @@ class OffboardFlight:
             # Proof of life before OFFBOARD and after landing: level, zero thrust.
             yaw = self._estimator.estimate(now).yaw_rad if self._estimator.initialized else 0.0
             link.queue_attitude_target(now, 0.0, 0.0, yaw, 0.0)
+            self._input_acceleration = (0.0, 0.0, 0.0)  # no thrust asked: the vehicle rests where it is
             return
-        state = self._estimator.estimate(now, self._last_acceleration)
+        state = self._estimator.estimate(now, self._input_acceleration)
         if phase is Phase.FAILSAFE_LAND:
             self._failsafe_descent(now, state)
             return
@@ -976,16 +979,16 @@ class OffboardFlight:
             command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
         else:
             command = self._controller.update(state, reference)
-            # What the vehicle is asked to do now is the best guess of its motion
-            # until the next pose (dead reckoning through dropouts).
-            if state.age_s < 1.5 * self._pose_period:
-                self._last_acceleration = command.acceleration_m_s2
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
             thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
         else:
             thrust = self._vehicle.normalized_thrust(command.thrust_n)
         link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
+        if not coasting:
+            # Through a dropout the input stays that of the last command made on a fresh
+            # pose: commands made on the prediction would feed back into it.
+            self._input_acceleration = self._expected_acceleration(command.thrust_n, state)
         flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
 
@@ -1001,6 +1004,21 @@ class OffboardFlight:
         reference = self._reference(now)
         command = AttitudeCommand(thrust_n, 0.0, 0.0, state.yaw_rad)
         self._record(now, reference, state, command, thrust, FLAG_FAILSAFE | FLAG_COASTING)
+
+    def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
+        """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
+
+        On the floor (estimated height under 3 cm) the floor takes any net
+        downward force, so nothing moves.
+        """
+        w, x, y, z = state.attitude
+        a = thrust_n / self._vehicle.mass_kg
+        ax = a * 2.0 * (x * z + w * y)
+        ay = a * 2.0 * (y * z - w * x)
+        az = a * (1.0 - 2.0 * (x * x + y * y)) - GRAVITY_M_S2
+        if az <= 0.0 and state.position_m[2] < _ON_FLOOR_M:
+            return (0.0, 0.0, 0.0)
+        return (ax, ay, az)
 
     def _record(self, now: float, ref: Setpoint, state: EstimatedState, cmd: AttitudeCommand, thrust: float, flags: int) -> None:
         mission_t = now - self._t0 if self._t0 is not None else -1.0
