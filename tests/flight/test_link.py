@@ -536,11 +536,13 @@ def test_that_a_listening_transport_answers_whoever_spoke_last() -> None:
             t.close()
 
 
-def test_that_keep_first_peer_drops_strangers() -> None:
-    # Fixture
+@pytest.mark.parametrize("busy_poll_s", [0.0, WAIT_S])
+def test_that_keep_first_peer_drops_strangers(busy_poll_s: float) -> None:
+    # Fixture: sleeping or busy-polling receives
     server = UdpTransport.listen("127.0.0.1", 0, keep_first_peer=True)
     first = UdpTransport.connect("127.0.0.1", server.local_address[1])
     second = UdpTransport.connect("127.0.0.1", server.local_address[1])
+    server.busy_poll_s = busy_poll_s
     try:
         first.send(b"1")
         server.receive(WAIT_S)
@@ -607,27 +609,6 @@ def test_that_a_busy_polling_receive_still_times_out_and_then_sleeps_until_data(
             server.receive(0.0)
     finally:
         for t in (server, client):
-            t.close()
-
-
-def test_that_a_busy_polling_transport_with_a_peer_drops_strangers() -> None:
-    # Fixture
-    server = UdpTransport.listen("127.0.0.1", 0, keep_first_peer=True)
-    first = UdpTransport.connect("127.0.0.1", server.local_address[1])
-    second = UdpTransport.connect("127.0.0.1", server.local_address[1])
-    server.busy_poll_s = WAIT_S
-    try:
-        first.send(b"1")
-        server.receive(WAIT_S)
-        # Test
-        second.send(b"stranger")
-        first.send(b"friend")
-        got = server.receive(WAIT_S)
-        # Assert
-        assert got == b"friend"
-        assert server.dropped_foreign == 1
-    finally:
-        for t in (server, first, second):
             t.close()
 
 
