@@ -191,14 +191,13 @@ class UdpTransport:
         while True:
             try:
                 data, address = recvfrom(_MAX_DATAGRAM, _MSG_DONTWAIT)
-            except BlockingIOError:
-                if clock() >= until:
-                    return None
-                continue
-            except ConnectionRefusedError:
-                continue
-            if self._accept(address):
-                return data
+            except (BlockingIOError, ConnectionRefusedError):  # nothing yet; or ICMP from an earlier send
+                pass
+            else:
+                if self._accept(address):
+                    return data
+            if clock() >= until:  # also bounds a flood of strangers' datagrams
+                return None
 
     def _accept(self, address: Any) -> bool:
         """Note the sender; False for a stranger on a link that has its peer (the datagram is dropped)."""
