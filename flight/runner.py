@@ -66,15 +66,16 @@ def lockstep_handoff(lockstep: bool, speed: float | None) -> Handoff:
 
     In lockstep the processes take turns and never compute at once, so what a
     tick costs beyond their Python is the hand-over itself.  Measured on the
-    2-core reference machine (bare UDP ping-pong, and a 200 Hz hover):
+    2-core reference machine (a bare UDP ping-pong of raw bytes, and a 200 Hz
+    hover with ``benchmarks/bench_loop.py``):
 
     * ``busy-poll`` (lockstep as fast as possible, two or more cores): each
       process on its own core polls its socket while the other computes.
-      5 us per ping-pong, and each side keeps its caches warm: about 100 us
-      per hover tick against 135 us sharing a core.
+      5 us per ping-pong, and each side keeps its caches warm: 70-76 us per
+      hover tick against 104-117 us sharing a core.
     * ``shared-core`` (lockstep at a set speed, or one core): both pinned to one
-      core, where a hand-over is a plain context switch (6 us), while sleeping
-      across two cores costs a wake-up (about 60-80 us).  No core is kept busy.
+      core, where a hand-over is a plain context switch (6 us per ping-pong),
+      while sleeping across two cores costs a wake-up (79 us).  No core is kept busy.
     * ``plain``: real time, where the emulator paces itself and nothing is gained.
     """
     if not lockstep:
@@ -225,8 +226,8 @@ class EmulatorProcess:
         if self._share_core:
             # In lockstep the two processes take turns, never run at once; on one
             # core each hand-over is a plain context switch instead of a
-            # cross-core wake-up, which halves the round trip on this class of
-            # machine (13 us against 58 us for a bare UDP ping-pong).
+            # cross-core wake-up (6 us against 79 us for a bare UDP ping-pong on
+            # the 2-core reference machine).
             allowed = os.sched_getaffinity(0)
             core = {max(allowed)}
             self._saved_affinity = allowed
@@ -279,6 +280,12 @@ def fly(
     LinkTimeout
         Nothing answered at the address.
     """
+    if options.handoff not in (None, "plain") and not options.lockstep:
+        raise ConfigError("options", "handoff", f"'{options.handoff}' is a lockstep hand-off; this run is in real time",
+                          "leave handoff unset (or 'plain') for real time")
+    if options.handoff == "busy-poll" and not BUSY_POLL_AVAILABLE:
+        raise ConfigError("options", "handoff", "busy polling needs MSG_DONTWAIT, which this platform lacks",
+                          "use 'shared-core', or leave handoff unset")
     plan = plan or make_flight_plan(mission)
     trajectory = plan.trajectory
     run_dir = options.run_dir

@@ -21,6 +21,7 @@ above sees the same "datagrams" as on UDP.
 from __future__ import annotations
 
 import collections
+import math
 import socket
 import time
 from typing import Any, Protocol
@@ -44,7 +45,7 @@ __all__ = [
 _MAX_DATAGRAM = 65535
 _MSG_DONTWAIT = getattr(socket, "MSG_DONTWAIT", 0)
 _MAX_SPIN_BACKOFF = 1023
-_BLOCKING = -1.0  # UdpTransport._timeout once the socket is in blocking mode for busy polling
+_BLOCKING = object()  # UdpTransport._timeout once the socket is in blocking mode for busy polling
 BUSY_POLL_AVAILABLE = _MSG_DONTWAIT != 0
 """Whether :attr:`UdpTransport.busy_poll_s` can be used here (needs ``MSG_DONTWAIT``: Linux, macOS, BSD)."""
 
@@ -74,19 +75,22 @@ class UdpTransport:
     peer's answer is then picked up within a microsecond instead of after a
     wake-up from sleep (tens of microseconds across cores), at the price of
     a core kept busy while waiting.  A poll that comes up empty (the peer is
-    slow, or has no core to run on because the machine is busy) is followed by
-    waits asleep, twice as many after each miss in a row, so a loaded machine
-    degrades to plain sleeping waits.  Only where :data:`BUSY_POLL_AVAILABLE`.
+    slow, or has no core to run on because the machine is busy; counted in
+    ``busy_poll_misses``) is followed by waits asleep: after each miss the
+    number of them doubles (plus one, up to 1023), after each hit it halves,
+    so a loaded machine degrades to plain sleeping waits.  Setting it raises
+    ``ValueError`` where :data:`BUSY_POLL_AVAILABLE` is false.
     """
 
     def __init__(self, sock: socket.socket, peer: tuple[str, int] | None, *, fixed_peer: bool) -> None:
         self._sock = sock
         self._peer = peer
         self._fixed_peer = fixed_peer
-        self.busy_poll_s = 0.0
+        self._busy_poll_s = 0.0
         self._spin_backoff = 0
         self._spins_skipped = 0
-        self._timeout: float | None = None  # no timeout applied yet (any float differs)
+        self.busy_poll_misses = 0
+        self._timeout: object = None  # the timeout last applied to the socket; None: none yet
         self._keep_first_peer = False
         self.dropped_foreign = 0
         self.last_sender: tuple[str, int] | None = None
@@ -146,45 +150,56 @@ class UdpTransport:
             # sender; the watchdogs upstream notice the silence.
             pass
 
+    @property
+    def busy_poll_s(self) -> float:
+        """Longest busy poll per :meth:`receive`, s (0: always sleep in the kernel)."""
+        return self._busy_poll_s
+
+    @busy_poll_s.setter
+    def busy_poll_s(self, value: float) -> None:
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ValueError(f"busy_poll_s must be a finite number of seconds >= 0, got {value}")
+        if value and not BUSY_POLL_AVAILABLE:
+            raise ValueError("busy polling needs MSG_DONTWAIT, which this platform lacks")
+        self._busy_poll_s = float(value)
+
     def receive(self, timeout_s: float) -> bytes:
-        deadline = 0.0
-        if self.busy_poll_s > 0.0 and timeout_s > 0.0:
+        wait = max(timeout_s, 0.0)
+        start = time.monotonic()
+        if self._busy_poll_s > 0.0 and wait > 0.0:
             if self._spins_skipped < self._spin_backoff:
                 self._spins_skipped += 1
             else:
-                start = time.monotonic()
-                data = self._spin(start + min(self.busy_poll_s, timeout_s))
+                data = self._spin(start + min(self._busy_poll_s, wait))
                 if data is not None:
                     self._spin_backoff //= 2
                     return data
                 # Nothing within the budget: the peer is slow, or has no core to
                 # run on (the machine is busy), where spinning only takes the core
                 # from it.  Sleep through the next waits, more of them after each miss.
+                self.busy_poll_misses += 1
                 self._spin_backoff = min(2 * self._spin_backoff + 1, _MAX_SPIN_BACKOFF)
                 self._spins_skipped = 0
-                deadline = start + timeout_s
-                timeout_s = max(deadline - time.monotonic(), 0.0)
-        if timeout_s != self._timeout:
-            self._sock.settimeout(max(timeout_s, 0.0))
-            self._timeout = timeout_s
+                wait = max(start + wait - time.monotonic(), 0.0)
         while True:
+            if wait != self._timeout:
+                self._sock.settimeout(wait)  # 0 makes the socket non-blocking
+                self._timeout = wait
             try:
                 data, address = self._sock.recvfrom(_MAX_DATAGRAM)
-            except (TimeoutError, BlockingIOError):  # timeout <= 0 makes the socket non-blocking
-                raise LinkTimeout(f"no datagram within {timeout_s:.3f} s") from None
+            except (TimeoutError, BlockingIOError):
+                raise LinkTimeout(f"no datagram within {max(timeout_s, 0.0):.3f} s") from None
             except ConnectionRefusedError:
-                continue  # ICMP from an earlier send to a closed port; keep waiting
-            if self._accept(address):
-                return data
-            if deadline:
-                # A stranger's datagram: wait out the rest of the caller's timeout only.
-                timeout_s = max(deadline - time.monotonic(), 0.0)
-                self._sock.settimeout(timeout_s)
-                self._timeout = timeout_s
+                pass  # ICMP from an earlier send to a closed port
+            else:
+                if self._accept(address):
+                    return data
+            # ICMP, or a stranger's datagram: wait out the rest of the caller's timeout only.
+            wait = max(start + max(timeout_s, 0.0) - time.monotonic(), 0.0)
 
     def _spin(self, until: float) -> bytes | None:
         """Busy-poll the socket until the wall-clock time ``until``; the datagram, or None."""
-        if self._timeout != _BLOCKING:
+        if self._timeout is not _BLOCKING:
             self._sock.settimeout(None)  # blocking mode: MSG_DONTWAIT alone makes each try non-blocking
             self._timeout = _BLOCKING
         recvfrom, clock = self._sock.recvfrom, time.monotonic

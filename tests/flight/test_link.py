@@ -18,6 +18,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from scipy.spatial.transform import Rotation
 
+from flight import transport as transport_module
 from flight.errors import ConfigError, LinkTimeout
 from flight.link import (
     AttitudeReport,
@@ -583,9 +584,10 @@ def test_that_a_busy_polling_receive_gets_a_datagram_sent_while_it_polls() -> No
         sender.start()
         # Test
         got = server.receive(WAIT_S)
-        # Assert
+        # Assert: picked up by the poll itself, not by a sleeping wait after it
         assert got == b"tick"
         assert server.peer == client.local_address
+        assert server.busy_poll_misses == 0
     finally:
         sender.join()
         for t in (server, client):
@@ -599,17 +601,46 @@ def test_that_a_busy_polling_receive_still_times_out_and_then_sleeps_until_data(
     server.busy_poll_s = 1.0
     try:
         # Test / Assert: silence is a LinkTimeout after the caller's timeout, not the budget.
-        with pytest.raises(LinkTimeout):
+        with pytest.raises(LinkTimeout, match="within 0.020 s"):
             server.receive(0.02)
+        assert server.busy_poll_misses == 1
         # After the miss the next waits are asleep: data still arrives, in order.
         client.send(b"a")
         client.send(b"b")
         assert [server.receive(WAIT_S), server.receive(WAIT_S)] == [b"a", b"b"]
         with pytest.raises(LinkTimeout):
             server.receive(0.0)
+        with pytest.raises(LinkTimeout):
+            server.receive(-1.0)  # after polling left the socket blocking: still no wait
     finally:
         for t in (server, client):
             t.close()
+
+
+@pytest.mark.parametrize("value", [-0.001, math.nan, math.inf])
+def test_that_a_bad_busy_poll_budget_is_refused(value: float) -> None:
+    # Fixture
+    t = UdpTransport.listen("127.0.0.1", 0)
+    try:
+        # Test / Assert
+        with pytest.raises(ValueError, match="busy_poll_s"):
+            t.busy_poll_s = value
+        assert t.busy_poll_s == 0.0
+    finally:
+        t.close()
+
+
+def test_that_busy_polling_is_refused_where_the_platform_cannot_do_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Fixture: a platform without MSG_DONTWAIT (Windows)
+    monkeypatch.setattr(transport_module, "BUSY_POLL_AVAILABLE", False)
+    t = UdpTransport.listen("127.0.0.1", 0)
+    try:
+        # Test / Assert
+        with pytest.raises(ValueError, match="MSG_DONTWAIT"):
+            t.busy_poll_s = 0.001
+        t.busy_poll_s = 0.0  # sleeping waits stay fine
+    finally:
+        t.close()
 
 
 # --- addresses --------------------------------------------------------------------------
