@@ -39,8 +39,8 @@ class EstimatorConfig:
         without one, 2 m/s^2 or more.
     bias_noise_m_s2_per_sqrt_s:
         Random-walk intensity of the acceleration bias, m/s^2 per sqrt(s): how
-        fast what the input misses may change.  0 (with ``initial_bias_m_s2``
-        0) is the plain constant-velocity filter.
+        fast what the input misses may change.  0 with ``initial_bias_m_s2`` 0
+        and no input is the plain constant-velocity filter.
     initial_bias_m_s2:
         Standard deviation of the bias before the first pose, m/s^2.
     """
@@ -156,6 +156,15 @@ class PoseEstimator:
         self._last_receive_s = 0.0
         self._attitude: Quaternion = (1.0, 0.0, 0.0, 0.0)
         self._yaw_rad = 0.0
+
+    @property
+    def config(self) -> EstimatorConfig:
+        """The tuning in use."""
+        return self._config
+
+    def configure(self, config: EstimatorConfig) -> None:
+        """Use another tuning from the next pose on (the state and its covariance are kept)."""
+        self._config = config
 
     @property
     def initialized(self) -> bool:

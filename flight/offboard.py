@@ -56,7 +56,7 @@ import numpy as np
 from flight.autopilots import MESSAGE_NAMES, AutopilotProfile, climb_rate_thrust, resolve_profile
 from flight.control import AttitudeCommand, PDController
 from flight.errors import CommandRejected, ConfigError, LinkTimeout
-from flight.estimation import EstimatedState, PoseEstimator
+from flight.estimation import EstimatedState, EstimatorConfig, PoseEstimator
 from flight.frames import Quaternion
 from flight.link import (
     MAV_CMD_COMPONENT_ARM_DISARM,
@@ -85,7 +85,10 @@ log = logging.getLogger(__name__)
 _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
                   MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
 _GUID_OPTIONS_THRUST = 8
-_ON_FLOOR_M = 0.03  # below this estimated height a vehicle with less thrust than weight rests on the floor
+_ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
+# Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
+# meaning of thrust): no input, and the process noise of a constant-velocity filter.
+_NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
 _MAV_PARAM_TYPE_INT32 = 6
 _ARDUPILOT_SPEED_UP_CM_S, _ARDUPILOT_SPEED_DN_CM_S = 250.0, 150.0  # WPNAV_SPEED_UP/DN defaults
 
@@ -318,6 +321,7 @@ class OffboardFlight:
         self._coasting = False
         # The acceleration the last thrust command makes: the estimator's input.
         self._input_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._floor_z_m = 0.0  # the height the vehicle rested at in preflight
         self.interrupt_requested = False
         self._safety = safety
         self._profile: AutopilotProfile | None = None
@@ -734,6 +738,7 @@ class OffboardFlight:
             self._steps.append(_Step("read GUID_OPTIONS", self._guid_options_done, param="GUID_OPTIONS"))
             if self._safety.ardupilot_thrust == "climb_rate":
                 self._climb_rate = True
+                self._estimator.configure(_NO_INPUT_TUNING)
                 self._steps.append(_Step("read WPNAV_SPEED_UP", self._speed_done("WPNAV_SPEED_UP"), param="WPNAV_SPEED_UP"))
                 self._steps.append(_Step("read WPNAV_SPEED_DN", self._speed_done("WPNAV_SPEED_DN"), param="WPNAV_SPEED_DN"))
 
@@ -841,6 +846,7 @@ class OffboardFlight:
         cfg = self._config
         state = self._estimator.estimate(now)
         x, y, z = state.position_m
+        self._floor_z_m = z
         span = self._preflight_last_s - (self._preflight_first_s or self._preflight_last_s)
         if self._preflight_count >= 2 and span > 0:
             rate = (self._preflight_count - 1) / span
@@ -1001,6 +1007,8 @@ class OffboardFlight:
         else:
             thrust = self._vehicle.normalized_thrust(thrust_n)
         self._link.queue_attitude_target(now, 0.0, 0.0, state.yaw_rad, thrust)
+        # The autopilot's own land mode has the vehicle (a steady descent): no input.
+        self._input_acceleration = (0.0, 0.0, 0.0)
         reference = self._reference(now)
         command = AttitudeCommand(thrust_n, 0.0, 0.0, state.yaw_rad)
         self._record(now, reference, state, command, thrust, FLAG_FAILSAFE | FLAG_COASTING)
@@ -1008,15 +1016,18 @@ class OffboardFlight:
     def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
         """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
 
-        On the floor (estimated height under 3 cm) the floor takes any net
-        downward force, so nothing moves.
+        On the floor (within 3 cm of the height it rested at in preflight) the
+        floor takes any net downward force, so nothing moves.  Nothing either
+        where thrust means a climb rate (ArduPilot's own loop flies it).
         """
+        if self._climb_rate:
+            return (0.0, 0.0, 0.0)
         w, x, y, z = state.attitude
         a = thrust_n / self._vehicle.mass_kg
         ax = a * 2.0 * (x * z + w * y)
         ay = a * 2.0 * (y * z - w * x)
         az = a * (1.0 - 2.0 * (x * x + y * y)) - GRAVITY_M_S2
-        if az <= 0.0 and state.position_m[2] < _ON_FLOOR_M:
+        if az <= 0.0 and state.position_m[2] < self._floor_z_m + _ON_FLOOR_M:
             return (0.0, 0.0, 0.0)
         return (ax, ay, az)
 
