@@ -79,20 +79,23 @@ def lockstep_speed(name: str, rate_hz: float, out: Path, *, rerun: bool = False,
 
 
 _ECHO = r"""
-import socket, sys
+import socket, sys, time
 from pymavlink.dialects.v20 import common as mavlink2
 port, ticks, spin = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 b.bind(("127.0.0.1", 0))
 b.sendto(b"hello", ("127.0.0.1", port))
 mav = mavlink2.MAVLink(None, 1, 191)
+b.settimeout(None if spin else 10.0)
 for _ in range(ticks + 1):
+    give_up = time.monotonic() + 10.0
     while True:
         try:
             data, addr = b.recvfrom(65535, socket.MSG_DONTWAIT if spin else 0)
             break
         except BlockingIOError:
-            pass
+            if time.monotonic() > give_up:
+                raise SystemExit("the benchmark stopped answering")
     ts = mav.parse_buffer(data)[-1].ts1
     out = mav.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(mav)
     out += mav.timesync_encode(ts, ts).pack(mav)
@@ -111,8 +114,10 @@ def raw_ping_pong(ticks: int, handoff: Handoff) -> float:
     spin = handoff == "busy-poll"
     echo = subprocess.Popen([sys.executable, "-c", _ECHO, str(a.getsockname()[1]), str(ticks), "1" if spin else "0"])
     saved = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    a.settimeout(30.0)  # a dead echo ends the measurement instead of hanging it
     try:
         _, peer = a.recvfrom(65535)
+        a.settimeout(None if spin else 30.0)  # polling: MSG_DONTWAIT and the give-up time below
         if handoff == "shared-core" and saved is not None:
             core = {max(saved)}
             os.sched_setaffinity(0, core)
@@ -125,12 +130,14 @@ def raw_ping_pong(ticks: int, handoff: Handoff) -> float:
             out = mav.att_pos_mocap_encode(k, [1, 0, 0, 0], 0.0, 0.0, -1.0).pack(mav)
             out += mav.timesync_encode(0, k + 1).pack(mav)
             a.sendto(out, peer)
+            give_up = time.monotonic() + 10.0
             while True:
                 try:
                     data, _ = a.recvfrom(65535, socket.MSG_DONTWAIT if spin else 0)
                     break
                 except BlockingIOError:
-                    pass
+                    if time.monotonic() > give_up:
+                        raise RuntimeError("the echo process stopped answering") from None
             mav.parse_buffer(data)
         elapsed = time.perf_counter() - start
     finally:
