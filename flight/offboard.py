@@ -42,7 +42,6 @@ vehicle is.  Each event is logged with its time.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import enum
 import logging
@@ -53,7 +52,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flight.autopilots import MESSAGE_NAMES, AutopilotProfile, climb_rate_thrust, resolve_profile
+from flight.autopilots import AutopilotProfile, climb_rate_thrust, resolve_profile
 from flight.control import AttitudeCommand, PDController
 from flight.errors import CommandRejected, ConfigError, LinkTimeout
 from flight.estimation import EstimatedState, EstimatorConfig, PoseEstimator
@@ -74,6 +73,7 @@ from flight.link import (
     SysStatus,
     TickRequest,
 )
+from flight.setup import SetupSequence
 from flight.sinks import FlightSink
 from flight.trajectory import Setpoint, Trajectory, quintic
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
@@ -84,13 +84,10 @@ log = logging.getLogger(__name__)
 
 _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
                   MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
-_GUID_OPTIONS_THRUST = 8
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
 _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
-_MAV_PARAM_TYPE_INT32 = 6
-_ARDUPILOT_SPEED_UP_CM_S, _ARDUPILOT_SPEED_DN_CM_S = 250.0, 150.0  # WPNAV_SPEED_UP/DN defaults
 
 
 class Phase(enum.IntEnum):
@@ -202,22 +199,6 @@ class _Pending:
     result: int | None = None
 
 
-@dataclass(slots=True)
-class _Step:
-    """One setup request of PREFLIGHT: a command (answered by COMMAND_ACK) or a parameter (PARAM_VALUE)."""
-
-    label: str
-    on_done: Callable[[CommandAck | ParamValue | None], str | None]
-    command: int = 0
-    params: tuple[float, ...] = ()
-    param: str = ""
-    set_value: float | None = None
-    param_type: int = 9
-    sent_at: float = -math.inf
-    attempts: int = 0
-    answer: CommandAck | ParamValue | None = None
-
-
 @dataclass(frozen=True, slots=True)
 class SafetyOptions:
     """How to treat the vehicle: autopilot family, pose source, fence, dry run.
@@ -325,8 +306,7 @@ class OffboardFlight:
         self.interrupt_requested = False
         self._safety = safety
         self._profile: AutopilotProfile | None = None
-        self._steps: collections.deque[_Step] = collections.deque()
-        self._params: dict[str, float] = {}
+        self._setup: SetupSequence | None = None
         self._sys_status: SysStatus | None = None
         self._last_text = ""
         self._from_autopilot = safety.pose_source == "autopilot"
@@ -342,8 +322,6 @@ class OffboardFlight:
         self._forward_next_s = -math.inf
         self._forward_period_s = 1.0 / config.forward_rate_hz
         self._climb_rate = False
-        self._speed_up_m_s = _ARDUPILOT_SPEED_UP_CM_S / 100.0
-        self._speed_dn_m_s = _ARDUPILOT_SPEED_DN_CM_S / 100.0
         fence = safety.geofence_m
         if fence is not None:
             m = config.geofence_margin_m
@@ -505,9 +483,8 @@ class OffboardFlight:
                 self._last_heartbeat = ev
                 self._last_heartbeat_s = now
             elif isinstance(ev, CommandAck):
-                step = self._steps[0] if self._steps else None
-                if step is not None and not step.param and step.attempts and ev.command == step.command:
-                    step.answer = ev
+                if self._setup is not None and self._setup.offer(ev):
+                    pass
                 elif self._pending is not None and ev.command == self._pending.command:
                     self._pending.result = ev.result
             elif isinstance(ev, LandedState):
@@ -515,10 +492,8 @@ class OffboardFlight:
             elif isinstance(ev, SysStatus):
                 self._sys_status = ev
             elif isinstance(ev, ParamValue):
-                self._params[ev.name] = ev.value
-                step = self._steps[0] if self._steps else None
-                if step is not None and step.param == ev.name and step.attempts:
-                    step.answer = ev
+                if self._setup is not None:
+                    self._setup.offer(ev)
             elif isinstance(ev, StatusText):
                 self._now = max(self._now, now)
                 self._last_text = ev.text
@@ -620,9 +595,9 @@ class OffboardFlight:
                 self._event(f"connect: autopilot {hb.autopilot} ({self._profile.name}) type {hb.vehicle_type} "
                             f"system {hb.system_id} component {hb.component_id}")
                 self._enter(Phase.PREFLIGHT)
-                self._plan_setup()
+                self._start_setup(self._profile)
         elif phase is Phase.PREFLIGHT:
-            if not self._run_setup(now):
+            if not self._setup_done(now):
                 return
             if not self._checks_passed:
                 if self._poses >= cfg.preflight_poses and self._estimator.estimate(now).age_s < cfg.pose_timeout_s:
@@ -721,124 +696,26 @@ class OffboardFlight:
                 self._pending = None
 
     # -------------------------------------------------------------- preflight
-    def _plan_setup(self) -> None:
-        profile = self._profile
-        assert profile is not None
+    def _start_setup(self, profile: AutopilotProfile) -> None:
         cfg = self._config
-        streams = [(245, 5.0), (1, cfg.status_rate_hz)]
-        if self._from_autopilot:
-            streams += [(32, cfg.expected_pose_rate_hz), (31, cfg.expected_pose_rate_hz)]
-        for msg_id, rate in streams:
-            label = f"{MESSAGE_NAMES.get(msg_id, msg_id)} at {rate:g} Hz"
-            self._steps.append(_Step(f"SET_MESSAGE_INTERVAL {label}", self._interval_done(label, msg_id),
-                                     command=MAV_CMD_SET_MESSAGE_INTERVAL, params=(float(msg_id), 1e6 / rate)))
-        self._steps.append(_Step(f"read {profile.hover_thrust_param}", self._hover_done, param=profile.hover_thrust_param))
-        self._steps.append(_Step(f"read {profile.setpoint_timeout_param}", self._timeout_done, param=profile.setpoint_timeout_param))
-        if profile.name == "ardupilot":
-            self._steps.append(_Step("read GUID_OPTIONS", self._guid_options_done, param="GUID_OPTIONS"))
-            if self._safety.ardupilot_thrust == "climb_rate":
-                self._climb_rate = True
-                self._estimator.configure(_NO_INPUT_TUNING)
-                self._steps.append(_Step("read WPNAV_SPEED_UP", self._speed_done("WPNAV_SPEED_UP"), param="WPNAV_SPEED_UP"))
-                self._steps.append(_Step("read WPNAV_SPEED_DN", self._speed_done("WPNAV_SPEED_DN"), param="WPNAV_SPEED_DN"))
+        self._climb_rate = profile.name == "ardupilot" and self._safety.ardupilot_thrust == "climb_rate"
+        if self._climb_rate:
+            self._estimator.configure(_NO_INPUT_TUNING)
+        self._setup = SetupSequence(
+            self._link, profile, self._vehicle, climb_rate=self._climb_rate,
+            pose_rate_hz=cfg.expected_pose_rate_hz if self._from_autopilot else None, status_rate_hz=cfg.status_rate_hz,
+            command_timeout_s=cfg.command_timeout_s, command_retries=cfg.command_retries, event=self._event)
 
-    def _run_setup(self, now: float) -> bool:
+    def _setup_done(self, now: float) -> bool:
         """Advance the setup requests; True once all are answered (or given up)."""
-        cfg = self._config
-        while self._steps:
-            step = self._steps[0]
-            timed_out = now - step.sent_at >= cfg.command_timeout_s
-            if step.answer is None and not (timed_out and step.attempts > cfg.command_retries):
-                if timed_out:
-                    self._send_step(step)
-                    step.attempts += 1
-                    step.sent_at = now
-                return False
-            self._steps.popleft()
-            why = step.on_done(step.answer)
-            if why is not None:
-                self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
-                return False
-        return True
-
-    def _send_step(self, step: _Step) -> None:
-        if step.param:
-            if step.set_value is None:
-                self._link.queue_param_read(step.param)
-            else:
-                self._link.queue_param_set(step.param, step.set_value, step.param_type)
-        else:
-            self._link.queue_command(step.command, step.params, confirmation=step.attempts)
-
-    def _interval_done(self, label: str, msg_id: int) -> Callable[[CommandAck | ParamValue | None], str | None]:
-        def done(answer: CommandAck | ParamValue | None) -> str | None:
-            if isinstance(answer, CommandAck):
-                word = CommandRejected.RESULT_NAMES.get(answer.result, f"result {answer.result}")
-                self._event(f"setup: MAV_CMD_SET_MESSAGE_INTERVAL {label}: {word}")
-            else:
-                self._event(f"setup: MAV_CMD_SET_MESSAGE_INTERVAL {label}: never acknowledged "
-                            f"({self._config.command_retries + 1} tries)")
-            return None
-        return done
-
-    def _hover_done(self, answer: CommandAck | ParamValue | None) -> str | None:
-        profile = self._profile
-        assert profile is not None
-        own = self._vehicle.hover_thrust
-        if isinstance(answer, ParamValue) and 0.05 <= answer.value <= 0.95:
-            u = answer.value
-            k = self._vehicle.thrust_model_factor
-            max_thrust_n = self._vehicle.mass_kg * 9.81 / ((1.0 - k) * u + k * u * u)
-            if abs(u - own) > 1e-6:
-                self._vehicle = dataclasses.replace(self._vehicle, max_thrust_n=max_thrust_n)
-            self._event(f"setup: hover thrust {u:.4f} from {profile.hover_thrust_param} (profile {own:.4f})")
-        elif isinstance(answer, ParamValue):
-            self._event(f"setup: {profile.hover_thrust_param} = {answer.value:g} is implausible; hover thrust "
-                        f"{own:.4f} from the profile")
-        else:
-            self._event(f"setup: {profile.hover_thrust_param} not reported; hover thrust {own:.4f} from the profile")
-        return None
-
-    def _timeout_done(self, answer: CommandAck | ParamValue | None) -> str | None:
-        profile = self._profile
-        assert profile is not None
-        if isinstance(answer, ParamValue):
-            self._event(f"setup: {profile.setpoint_timeout_param} = {answer.value:g} s (setpoint-loss timeout)")
-        else:
-            self._event(f"setup: {profile.setpoint_timeout_param} not reported")
-        return None
-
-    def _guid_options_done(self, answer: CommandAck | ParamValue | None) -> str | None:
-        if not isinstance(answer, ParamValue):
-            return "GUID_OPTIONS could not be read, so the meaning of thrust is unknown"
-        value = int(answer.value)
-        want = value & ~_GUID_OPTIONS_THRUST if self._climb_rate else value | _GUID_OPTIONS_THRUST
-        meaning = "a climb rate (0.5 holds altitude)" if self._climb_rate else "thrust"
-        if value == want:
-            self._event(f"setup: GUID_OPTIONS = {value}: thrust means {meaning}")
-            return None
-
-        def verified(echo: CommandAck | ParamValue | None) -> str | None:
-            if isinstance(echo, ParamValue) and int(echo.value) == want:
-                self._event(f"setup: GUID_OPTIONS set to {want} and verified: thrust means {meaning}")
-                return None
-            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
-            return f"setting GUID_OPTIONS to {want} failed ({got}); thrust would not mean {meaning}"
-
-        self._steps.appendleft(_Step(f"set GUID_OPTIONS {want}", verified, param="GUID_OPTIONS",
-                                     set_value=float(want), param_type=_MAV_PARAM_TYPE_INT32))
-        return None
-
-    def _speed_done(self, name: str) -> Callable[[CommandAck | ParamValue | None], str | None]:
-        def done(answer: CommandAck | ParamValue | None) -> str | None:
-            if isinstance(answer, ParamValue) and answer.value > 0:
-                if name == "WPNAV_SPEED_UP":
-                    self._speed_up_m_s = answer.value / 100.0
-                else:
-                    self._speed_dn_m_s = answer.value / 100.0
-                self._event(f"setup: {name} = {answer.value:g} cm/s (climb-rate thrust scale)")
-                return None
-            return f"{name} could not be read; the climb-rate meaning of thrust has no scale"
+        setup = self._setup
+        assert setup is not None
+        done, why = setup.advance(now)
+        if why is not None:
+            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
+            return False
+        if done:
+            self._vehicle = setup.vehicle  # with the hover thrust the autopilot reported
         return done
 
     def _preflight_checks(self, now: float) -> str | None:
@@ -987,7 +864,7 @@ class OffboardFlight:
             command = self._controller.update(state, reference)
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
-            thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, self._speed_up_m_s, self._speed_dn_m_s)
+            thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, *self._climb_speeds())
         else:
             thrust = self._vehicle.normalized_thrust(command.thrust_n)
         link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
@@ -1003,7 +880,7 @@ class OffboardFlight:
         # autopilot did not take over.
         thrust_n = 0.9 * self._vehicle.mass_kg * 9.81
         if self._climb_rate:
-            thrust = climb_rate_thrust(-self._config.land_speed_m_s, self._speed_up_m_s, self._speed_dn_m_s)
+            thrust = climb_rate_thrust(-self._config.land_speed_m_s, *self._climb_speeds())
         else:
             thrust = self._vehicle.normalized_thrust(thrust_n)
         self._link.queue_attitude_target(now, 0.0, 0.0, state.yaw_rad, thrust)
@@ -1012,6 +889,11 @@ class OffboardFlight:
         reference = self._reference(now)
         command = AttitudeCommand(thrust_n, 0.0, 0.0, state.yaw_rad)
         self._record(now, reference, state, command, thrust, FLAG_FAILSAFE | FLAG_COASTING)
+
+    def _climb_speeds(self) -> tuple[float, float]:
+        """ArduPilot's WPNAV_SPEED_UP/DN in m/s: the scale of the climb-rate meaning of thrust."""
+        assert self._setup is not None
+        return self._setup.speed_up_m_s, self._setup.speed_dn_m_s
 
     def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
         """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
