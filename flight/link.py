@@ -338,37 +338,41 @@ class MavlinkLink:
         stats.bad_packets += garbage
         events: list[Event] = []
         logged: list[bytes] = []
-        decode = self._mav.decode
         for frame, hot in items:
             if hot is None:
-                try:
-                    msg = decode(bytearray(frame))
-                except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
-                    if self._signing and self._count_signing_rejects():
-                        continue
-                    stats.bad_packets += 1
-                    continue
-                msg_id = msg.get_msgId()  # BAD_DATA -1, UNKNOWN -2; .id is 0 on both
-                if msg_id < 0:
-                    stats.bad_packets += 1
+                msg = self._decode_frame(frame)
+                if msg is None:
                     continue
                 logged.append(bytes(frame))
-                if msg_id in _FAST_IN:  # a signed (or MAVLink 1) copy of a fast-path message
-                    hot = (msg_id, msg.get_srcSystem(), msg.get_srcComponent(), _wire_values(msg))
-                else:
-                    event = self._translate(msg_id, msg)
-                    if event is not None:
-                        events.append(event)
-                    continue
+                event = self._translate_message(msg)
             else:
-                logged.append(frame)  # type: ignore[arg-type]
-            event = self._translate_hot(hot)
+                logged.append(frame)  # type: ignore[arg-type]  # parse() gives bytes
+                event = self._translate_hot(hot)
             if event is not None:
                 events.append(event)
         stats.packets_received += len(logged)
         if self._tlog is not None:
             self._tlog.write_many(logged)
         return events
+
+    def _decode_frame(self, frame: bytes | bytearray) -> Any | None:
+        """pymavlink's message for a frame off the fast path; None (counted) when it is bad or refused."""
+        try:
+            msg = self._mav.decode(bytearray(frame))
+        except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad CRC, length, signature
+            if not (self._signing and self._count_signing_rejects()):
+                self.stats.bad_packets += 1
+            return None
+        if msg.get_msgId() < 0:  # BAD_DATA -1, UNKNOWN -2 (.id is 0 on both)
+            self.stats.bad_packets += 1
+            return None
+        return msg
+
+    def _translate_message(self, msg: Any) -> Event | None:
+        msg_id = msg.get_msgId()
+        if msg_id in _FAST_IN:  # a signed (or MAVLink 1) copy of a fast-path message: the same translation
+            return self._translate_hot((msg_id, msg.get_srcSystem(), msg.get_srcComponent(), _wire_values(msg)))
+        return self._translate(msg_id, msg)
 
     def _count_signing_rejects(self) -> bool:
         signing = self._mav.signing
