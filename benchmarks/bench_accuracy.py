@@ -19,7 +19,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -27,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 from flight.mission import load_mission
 from flight.offboard import SAMPLE_COLUMNS
 from flight.runner import RunOptions, fly
+from sim_vehicle.truth import pair_with_ticks, true_states
 
 MISSIONS = ("hover", "go2waypoint", "trajectory1", "trajectory2", "trajectory3_helix_fast", "trajectory4_zigzag_quintic")
 _C = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
@@ -36,18 +36,8 @@ def truth_pairs(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     """(tracked samples rows, true states (t, x, y, z, vx, vy, vz) ENU) paired by simulated time."""
     samples = np.loadtxt(run_dir / "samples.csv", delimiter=",", skiprows=1)
     tracked = samples[(samples[:, _C["phase"]] >= 6) & (samples[:, _C["phase"]] <= 7)]
-    log = mavutil.mavlink_connection(str(run_dir / "traffic.tlog"))
-    rows = []
-    try:
-        while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
-            rows.append((m.time_boot_ms * 1e-3, m.y, m.x, -m.z, m.vy, m.vx, -m.vz))
-    finally:
-        log.close()
-    truth = np.array(rows)
-    t = tracked[:, _C["t_s"]]
-    at = np.clip(np.searchsorted(t, truth[:, 0]), 0, len(t) - 1)
-    same = np.abs(t[at] - truth[:, 0]) < 1e-6
-    return tracked[at[same]], truth[same]
+    at, truth = pair_with_ticks(tracked[:, _C["t_s"]], true_states(run_dir / "traffic.tlog"))
+    return tracked[at], truth
 
 
 def _mm(v: np.ndarray) -> str:

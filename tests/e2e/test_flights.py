@@ -19,6 +19,7 @@ from pymavlink import mavutil
 from flight.mission import load_mission
 from flight.offboard import SAMPLE_COLUMNS
 from flight.vehicle import load_vehicle
+from sim_vehicle.truth import pair_with_ticks, true_states
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 
@@ -75,35 +76,16 @@ def test_that_trajectory1_tracks_both_segments_better_than_the_seed(fly_lockstep
         assert np.linalg.norm(row[[_col("vx_des_m_s"), _col("vy_des_m_s"), _col("vz_des_m_s")]]) < 0.01
 
 
-def _truth(run_dir: Path) -> np.ndarray:
-    """The emulator's true state from the tlog: rows (t, x, y, z, vx, vy, vz), ENU.
-
-    The bundled emulator has no estimator of its own: its LOCAL_POSITION_NED is the
-    simulated truth, stamped with simulated time.
-    """
-    log = mavutil.mavlink_connection(str(run_dir / "traffic.tlog"))
-    rows = []
-    try:
-        while (m := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
-            rows.append((m.time_boot_ms * 1e-3, m.y, m.x, -m.z, m.vy, m.vx, -m.vz))
-    finally:
-        log.close()
-    return np.array(rows)
-
-
 def test_that_the_estimated_velocity_follows_the_true_one_within_a_few_mm_s(fly_lockstep: FlyFn) -> None:
     # Fixture / Test: trajectory 1 with the default 2 mm mocap noise
     summary, run_dir = fly_lockstep(MISSIONS / "trajectory1.yaml")
     assert summary["completed"], summary["events"]
     samples = _samples(run_dir)
     tracked = samples[(samples[:, _col("phase")] >= 6) & (samples[:, _col("phase")] <= 7)]
-    truth = _truth(run_dir)
-    # Pair each true state with the control tick at the same simulated time.
-    t = tracked[:, _col("t_s")]
-    at = np.clip(np.searchsorted(t, truth[:, 0]), 0, len(t) - 1)
-    same = np.abs(t[at] - truth[:, 0]) < 1e-6
-    estimate = tracked[at[same]][:, [_col("vx_m_s"), _col("vy_m_s"), _col("vz_m_s")]]
-    error = np.abs(estimate - truth[same][:, 4:7])
+    # Each true state (the emulator's LOCAL_POSITION_NED) with the control tick at the same simulated time.
+    at, truth = pair_with_ticks(tracked[:, _col("t_s")], true_states(run_dir / "traffic.tlog"))
+    estimate = tracked[at][:, [_col("vx_m_s"), _col("vy_m_s"), _col("vz_m_s")]]
+    error = np.abs(estimate - truth[:, 4:7])
     # Assert: over 200 pairs; a constant-velocity filter on the same poses gives 15-30 mm/s
     # on average and 50-100 mm/s at the 99th percentile.
     assert len(error) > 200
