@@ -1,0 +1,21 @@
+# PX4 SITL's built-in SIH quadrotor, airframe 10040 sihsim_quadx (the firmware in ../shared/firmware,
+# PX4-Autopilot main 02e73e3b6f48). Every number is the running firmware's parameter (read back
+# with PARAM_REQUEST_LIST) or follows from SIH's model in
+# src/modules/simulation/simulator_sih/sih.cpp (Sih::generate_force_and_torques, quadcopter branch).
+name: px4_sih
+mass_kg: 1.0                     # SIH_MASS
+inertia_kg_m2: [0.025, 0.025, 0.03]  # SIH_IXX, SIH_IYY, SIH_IZZ (SIH_IXY/IXZ/IYZ are 0)
+arm_length_m: 0.2828             # SIH_L_ROLL = SIH_L_PITCH = 0.2 m is each rotor's offset along a body
+                                 # axis (roll moment L_ROLL*T_MAX*(-u0+u1+u2-u3)); centre to rotor = 0.2*sqrt(2)
+max_thrust_n: 20.0               # 4 x SIH_T_MAX (5 N per rotor at u = 1): T_B = -T_MAX*(u0+u1+u2+u3)
+thrust_model_factor: 0.0         # THR_MDL_FAC 0; SIH's thrust is linear in u (hover u = 9.81/20 = 0.4905,
+                                 # while MPC_THR_HOVER stays at its default 0.5)
+motor_time_constant_s: 0.05      # SIH_T_TAU: u += dt/T_TAU*(u_sp - u) (Sih::read_motors)
+yaw_torque_per_thrust_m: 0.02    # SIH_Q_MAX / SIH_T_MAX = 0.1 N m / 5 N (yaw moment Q_MAX*(u0+u1-u2-u3))
+drag_coefficient_n_s_m: [1.0, 1.0, 1.0]  # SIH_KDV: Fa = -KDV * v_air on every world axis
+attitude_time_constant_s: 0.25   # 1 / MC_ROLL_P (= MC_PITCH_P = 4.0 1/s): PX4's P-only angle loop
+limits:
+  max_tilt_deg: 35.0             # below MPC_TILTMAX_AIR 45, as the other profiles
+  max_speed_m_s: 3.0
+  thrust_margin: 0.8             # plan at most 16 N of 20 N (thrust-to-weight only 2.04)
+flight_volume_m: [-5.0, 5.0, -5.0, 5.0, 0.0, 5.0]
