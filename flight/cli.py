@@ -21,6 +21,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from flight import mocap_bridge
 from flight.errors import ConfigError, FlightError, InfeasibleTrajectory, LinkTimeout, PlanningError
 from flight.flightplan import FlightPlan, make_flight_plan
 from flight.metrics import format_tables
@@ -108,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
     report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     for p in (fly_p, plan_p, report_p):
         _add_rerun_options(p)
+    bridge_p = sub.add_parser(
+        "mocap-bridge", help="send a firmware simulator's ground truth to the stack as ATT_POS_MOCAP",
+        description="Read PX4 SIH's HIL_STATE_QUATERNION or ArduCopter SITL's SIM_STATE, add mocap noise, latency "
+                    "and dropouts, and send ATT_POS_MOCAP to the stack's mocap port (see flight/mocap_bridge.py).",
+        formatter_class=_DefaultsFormatter)
+    mocap_bridge.add_arguments(bridge_p)
     return parser
 
 
@@ -156,6 +163,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _report(args)
         if args.command == "plan":
             return _plan(args)
+        if args.command == "mocap-bridge":
+            return _mocap_bridge(args)
     except ConfigError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
         return 2
@@ -284,6 +293,24 @@ def _fly(args: argparse.Namespace) -> int:
     _print_run(summary)
     print(run_dir)
     return 0 if summary["completed"] or summary["outcome"] == "DRY_RUN" else 1
+
+
+def _mocap_bridge(args: argparse.Namespace) -> int:
+    bridge = mocap_bridge.bridge_from_args(args)
+    stopping: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: stopping.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stats = bridge.run(stop=lambda: bool(stopping), duration_s=args.duration)
+    except LinkTimeout as exc:
+        print(f"flight: error: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    o = stats.origin
+    where = "none" if o is None else f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_m:.3f} m"
+    print(f"mocap-bridge: {stats.truth_samples} truth samples, {stats.poses_sent} poses sent, origin {where}")
+    return 0
 
 
 def _rerun_sinks(args: argparse.Namespace, name: str) -> list[Any]:
