@@ -296,7 +296,11 @@ def _fly(args: argparse.Namespace) -> int:
 
 
 def _mocap_bridge(args: argparse.Namespace) -> int:
-    bridge = mocap_bridge.bridge_from_args(args)
+    try:
+        bridge = mocap_bridge.bridge_from_args(args)
+    except LinkTimeout as exc:
+        print(f"flight: error: {exc}", file=sys.stderr)
+        return 3
     stopping: list[int] = []
     previous = {s: signal.signal(s, lambda signum, frame: stopping.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:

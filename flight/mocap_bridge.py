@@ -4,7 +4,7 @@ The bundled emulator produces ATT_POS_MOCAP itself; real firmware in software-in
 not, but its simulator knows the truth and will send it on request:
 
 * PX4 SIH: HIL_STATE_QUATERNION (115) on its SIH display link (PX4 sends from UDP 19450+N to
-  127.0.0.1:19410+N for instance N, 25 Hz by default; the bridge asks for ``--rate``);
+  127.0.0.1:19410+N for instance N, 25 Hz by default; the bridge asks for twice ``--rate``);
 * ArduCopter SITL: SIM_STATE (108), on a spare serial port (SERIAL1, TCP 5762+10N).
 
 That leaves the offboard link to the stack.  The bridge turns each truth sample into the world
@@ -238,7 +238,10 @@ class MocapBridge:
         """Ask for the truth and ATTITUDE (its clock) at the mocap rate, and HOME_POSITION if needed."""
         assert self._target is not None
         sysid, compid = self._target
-        interval_us = 1e6 / self.config.rate_hz
+        # Both at twice the mocap rate: the model takes a frame from the first sample at or after each
+        # grid instant, and PX4 sends on its own 4-8 ms cadence (an asked 100 Hz came as 92 Hz with
+        # 16 ms gaps), so at 1x some grid instants would find no sample of their own.
+        interval_us = 1e6 / (2.0 * self.config.rate_hz)
         for msg_id in (_TRUTH_ID[self.source], _ATTITUDE_ID):
             self.vehicle.mav.command_long_send(sysid, compid, 511, 0, msg_id, interval_us, 0, 0, 0, 0, 0)
         if self.origin_spec == "home" and self.stats.origin is None:
@@ -335,8 +338,13 @@ class MocapBridge:
             self.stats.poses_sent += 1
 
 
-def open_links(source_address: str, to_address: str, *, system_id: int, component_id: int) -> tuple[Any, Any]:
-    """pymavlink connections: the firmware's spare link (in) and the stack's mocap port (out)."""
+def open_links(source_address: str, to_address: str, *, system_id: int, component_id: int,
+               timeout_s: float = 30.0) -> tuple[Any, Any]:
+    """pymavlink connections: the firmware's spare link (in) and the stack's mocap port (out).
+
+    A TCP port that refuses is tried again for ``timeout_s``: ArduCopter SITL opens SERIAL1 only
+    once a client has connected to SERIAL0 (the stack).
+    """
     os.environ.setdefault("MAVLINK20", "1")  # before pymavlink builds its first connection
     from pymavlink import mavutil  # type: ignore[import-untyped]
 
@@ -344,8 +352,18 @@ def open_links(source_address: str, to_address: str, *, system_id: int, componen
         if not address.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")):
             raise ConfigError(flag, flag[2:], f"unsupported address '{address}'",
                               "use udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT")
-    vehicle = mavutil.mavlink_connection(source_address, source_system=system_id, source_component=component_id,
-                                         dialect="common", autoreconnect=False)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            vehicle = mavutil.mavlink_connection(source_address, source_system=system_id,
+                                                 source_component=component_id, dialect="common",
+                                                 autoreconnect=False, retries=0)
+            break
+        except ConnectionRefusedError:
+            if time.monotonic() >= deadline:
+                raise LinkTimeout(f"mocap bridge: {source_address} refused connections for {timeout_s:g} s "
+                                  "(ArduCopter SITL: is a client connected to SERIAL0?)") from None
+            time.sleep(0.5)
     out = mavutil.mavlink_connection(to_address, source_system=system_id, source_component=component_id,
                                      dialect="common")
     return vehicle, out
@@ -362,7 +380,8 @@ def add_arguments(parser: Any) -> None:
                              "link; ArduCopter tcp:127.0.0.1:5762+10N, SERIAL1)")
     parser.add_argument("--to", dest="to_address", default="udpout:127.0.0.1:14600", metavar="URL",
                         help="the stack's mocap port (flight fly --pose-source mocap:udpin:0.0.0.0:14600)")
-    parser.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="mocap frame rate")
+    parser.add_argument("--rate", type=float, default=50.0, metavar="HZ",
+                        help="mocap frame rate (the truth is asked for at twice this)")
     parser.add_argument("--noise", type=float, default=0.002, metavar="M", help="position noise, std per axis")
     parser.add_argument("--attitude-noise", type=float, default=0.002, metavar="RAD", help="attitude noise, std per axis")
     parser.add_argument("--latency", type=float, default=0.010, metavar="S", help="capture to delivery, firmware time")
@@ -402,5 +421,6 @@ def bridge_from_args(args: Any) -> MocapBridge:
         raise ConfigError("--system-id", "system_id", f"must be 1..255, got {args.system_id}", "e.g. --system-id 1")
     origin = parse_origin(args.origin)
     source = args.source_address or default_source_address(args.autopilot, args.instance)
-    vehicle, out = open_links(source, args.to_address, system_id=args.system_id, component_id=197)
+    vehicle, out = open_links(source, args.to_address, system_id=args.system_id, component_id=197,
+                              timeout_s=args.timeout)
     return MocapBridge(args.autopilot, vehicle, out, config, seed=args.seed, origin=origin, timeout_s=args.timeout)
