@@ -180,6 +180,7 @@ class SysStatus:
 
 
 _PREARM_CHECK = 268435456
+_MAVLINK_UNKNOWN = -2  # pymavlink's id for a frame of an undefined message
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,6 +229,7 @@ class LinkStats:
     packets_received: int = 0
     packets_sent: int = 0
     bad_packets: int = 0
+    unknown_packets: int = 0
     foreign_packets: int = 0
     unsigned_rejected: int = 0
     bad_signatures: int = 0
@@ -344,6 +346,8 @@ class MavlinkLink:
                 if msg is None:
                     continue
                 logged.append(bytes(frame))
+                if msg.get_msgId() == _MAVLINK_UNKNOWN:
+                    continue  # counted; still in the tlog
                 event = self._translate_message(msg)
             else:
                 logged.append(frame)  # type: ignore[arg-type]  # parse() gives bytes
@@ -363,7 +367,12 @@ class MavlinkLink:
             if not (self._signing and self._count_signing_rejects()):
                 self.stats.bad_packets += 1
             return None
-        if msg.get_msgId() < 0:  # BAD_DATA -1, UNKNOWN -2 (.id is 0 on both)
+        msg_id = msg.get_msgId()
+        if msg_id == _MAVLINK_UNKNOWN:
+            # A whole frame of a message this dialect does not define (PX4 sends a few
+            # from development.xml and its events interface): not damage, just unknown.
+            self.stats.unknown_packets += 1
+        elif msg_id < 0:  # BAD_DATA -1 (.id is 0)
             self.stats.bad_packets += 1
             return None
         return msg

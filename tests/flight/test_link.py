@@ -172,6 +172,26 @@ def test_that_packets_from_another_system_are_counted_as_foreign(udp: tuple[Mavl
     assert link.stats.foreign_packets == 1
 
 
+def test_that_a_message_of_another_dialect_is_counted_as_unknown_not_bad(udp: tuple[MavlinkLink, Vehicle]) -> None:
+    # Fixture: CURRENT_MODE (436) is in pymavlink's development dialect, not in common (PX4 sends it)
+    from pymavlink.dialects.v20 import development
+
+    link, vehicle = udp
+    other = development.MAVLink(None, srcSystem=1, srcComponent=1)
+    frame = bytes(other.current_mode_encode(1, 393216, 393216).pack(other))
+    good = bytes(vehicle.heartbeat().pack(vehicle.mav))  # type: ignore[attr-defined]
+
+    # Test: the foreign-dialect frame and a heartbeat in one datagram
+    vehicle.transport.send(frame + good)
+    events = link.poll(WAIT_S)
+
+    # Assert
+    assert [type(e) for e in events] == [Heartbeat]
+    assert link.stats.unknown_packets == 1
+    assert link.stats.bad_packets == 0
+    assert link.stats.packets_received == 2  # both are in the tlog
+
+
 def test_that_garbage_in_a_datagram_is_counted_and_never_raises(udp: tuple[MavlinkLink, Vehicle]) -> None:
     # Fixture
     link, vehicle = udp
