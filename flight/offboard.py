@@ -1,43 +1,47 @@
-"""The offboard flight: phases, watchdogs and the control loop.
+"""The offboard flight: a table of phases, watchdogs and the control loop.
 
 One :class:`OffboardFlight` flies one mission over one link, through these
 phases (each change is logged as an event with its time)::
 
     CONNECT   wait for the autopilot's HEARTBEAT
-    PREFLIGHT wait for a fresh, plausible pose stream inside the flight volume
+    SETUP     ask for the telemetry the loop needs, read and set parameters
+    PREFLIGHT wait for a fresh, plausible pose stream; check it, the fence, the battery
+    READY     wait for the autopilot's own pre-arm checks (estimator, sensors)
     STREAM    stream level zero-thrust setpoints (PX4 wants >= 2 Hz before OFFBOARD)
-    OFFBOARD  ask for OFFBOARD (MAV_CMD_DO_SET_MODE, main mode 6) and wait for the ACK
+    OFFBOARD  ask for the offboard mode (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS), wait for the ACK
     ARM       arm (MAV_CMD_COMPONENT_ARM_DISARM) and wait for the ACK
     TAKEOFF   fly a quintic from where the vehicle stands to the first waypoint
     TRACK     fly the mission trajectory
     HOLD      hold the last waypoint
     LAND      descend to the floor, then idle until the vehicle reports landed
-    DISARM    disarm and wait for the ACK (or the autopilot's own auto-disarm)
+    DISARM    disarm and wait for the ACK (retries back off while the autopilot refuses)
 
-The loop is driven by poses.  In real time each ATT_POS_MOCAP is a control
-tick (and a missing one still ticks after 1.5 periods, so the watchdogs run);
-in lockstep each TIMESYNC request of the emulator is the tick, stamped with
-simulated time.  Either way every tick sends exactly one SET_ATTITUDE_TARGET.
+plus FAILSAFE_LAND (the autopilot's land mode has the vehicle) and
+LINK_LOST (its own failsafe has it).  Each phase is one row of a table
+(:class:`_PhaseRule`): what it does on a tick, what it waits for, how long it
+may wait, what a timeout and an interrupt do.  Every wait therefore ends, and
+says what did not come: a wait longer than a few seconds prints a countdown
+line with the autopilot's last message (its STATUSTEXT), and its timeout
+names what it waited for.  Ctrl-C or SIGTERM (:attr:`OffboardFlight.interrupt_requested`)
+ends a phase before arming at once, and lands from where the vehicle is
+once it is armed.  No phase waits for something only a later one asks for:
+the telemetry is asked for in SETUP, right after the first HEARTBEAT.
 
-PREFLIGHT also sets the vehicle up before any check: it asks for the
-telemetry it needs (MAV_CMD_SET_MESSAGE_INTERVAL), reads the hover thrust
-parameter of the autopilot profile (:mod:`flight.autopilots`), and on
-ArduPilot sets and verifies ``GUID_OPTIONS`` through the parameter protocol.
-Every command and parameter request is retried (``command_timeout_s``,
-``command_retries``) and its answer logged in words.  The checks then need:
-the autopilot identified; the pose fresh, at no less than half the expected
-rate, without jumps, inside the flight volume; the trajectory inside the
-geofence; the battery above ``min_battery_pct`` where reported; and the
-autopilot's pre-arm checks passing (waited for up to ``armable_timeout_s``,
-with a countdown).  A dry run stops after STREAM and says what it would do.
+Ticks (one source per time mode): in lockstep each TIMESYNC request of the
+emulator is a tick, stamped with simulated time; in real time each pose is a
+tick, and 1.5 pose periods without one tick all the same, in every phase,
+so the watchdogs, timeouts and interrupts run whatever the vehicle sends.
+Either way every tick sends exactly one SET_ATTITUDE_TARGET.  Real-time
+time comes from the clock handed in (:mod:`flight.clock`: the vehicle's own
+``time_boot_ms`` stamps for a firmware simulation running faster than real
+time), which sees every stamped message of the autopilot.
 
 Failsafes: a pose older than ``pose_timeout_s`` (the estimator coasts until
 then) switches the autopilot to its land mode (PX4 AUTO.LAND, ArduPilot LAND)
 and stops closing the loop; leaving the geofence lands from where the vehicle
 is; a silent autopilot (no HEARTBEAT for ``link_timeout_s``) is ``LINK_LOST``
 (the flight waits ``link_lost_wait_s`` for the link to return, then asks an
-armed vehicle to land); an interrupt (Ctrl-C, SIGTERM) lands from where the
-vehicle is.  Each event is logged with its time.
+armed vehicle to land); an interrupt lands from where the vehicle is.
 """
 
 from __future__ import annotations
@@ -53,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flight.autopilots import AutopilotProfile, climb_rate_thrust, resolve_profile
+from flight.clock import Clock, MonotonicClock
 from flight.control import AttitudeCommand, PDController
 from flight.errors import CommandRejected, ConfigError, LinkTimeout
 from flight.estimation import EstimatedState, EstimatorConfig, PoseEstimator
@@ -63,6 +68,7 @@ from flight.link import (
     MAV_CMD_SET_MESSAGE_INTERVAL,
     AttitudeReport,
     CommandAck,
+    Event,
     Heartbeat,
     LandedState,
     LocalPosition,
@@ -72,6 +78,14 @@ from flight.link import (
     StatusText,
     SysStatus,
     TickRequest,
+)
+from flight.preflight import (
+    Fence,
+    PoseStreamStats,
+    format_fence,
+    format_point,
+    inside_fence,
+    preflight_checks,
 )
 from flight.setup import SetupSequence
 from flight.sinks import FlightSink
@@ -91,7 +105,7 @@ _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_
 
 
 class Phase(enum.IntEnum):
-    """Flight phases, in order (the value is logged in the samples table)."""
+    """Flight phases (the value is logged in the samples table; values never change meaning)."""
 
     CONNECT = 0
     PREFLIGHT = 1
@@ -106,6 +120,12 @@ class Phase(enum.IntEnum):
     FAILSAFE_LAND = 10
     DONE = 11
     LINK_LOST = 12
+    SETUP = 13
+    READY = 14
+
+
+_BEFORE_ARMING = frozenset({Phase.CONNECT, Phase.SETUP, Phase.PREFLIGHT, Phase.READY, Phase.STREAM, Phase.OFFBOARD})
+_AIRBORNE = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOLD})
 
 
 class Outcome(enum.Enum):
@@ -120,6 +140,7 @@ class Outcome(enum.Enum):
     PREFLIGHT_FAILED = "a preflight check failed; nothing armed"
     GEOFENCE = "geofence breach: landed from where the vehicle was and disarmed"
     DRY_RUN = "dry run: every check passed; nothing armed"
+    NOT_DISARMED = "landed, but the vehicle refused to disarm: disarm it by hand"
 
     @property
     def completed(self) -> bool:
@@ -129,7 +150,17 @@ class Outcome(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class FlightConfig:
-    """Timing and safety settings of the offboard loop (all times in s, on the flight clock)."""
+    """Timing and safety settings of the offboard loop (all times in s, on the flight clock).
+
+    ``connect_timeout_s`` is on the wall clock.  ``preflight_timeout_s`` bounds
+    the wait for mocap poses, ``autopilot_pose_timeout_s`` the wait for the
+    autopilot's estimate to appear (ArduPilot's EKF takes 20-40 s from a cold
+    start), ``armable_timeout_s`` the wait for its pre-arm checks and for a
+    mode or arm answered TEMPORARILY_REJECTED (asked again every
+    ``rejected_retry_s``).  A DISARM refused while the autopilot's land
+    detector catches up is asked again after 0.5, 1, 2, 4 ... s, for up to
+    ``disarm_timeout_s``.
+    """
 
     pose_timeout_s: float = 0.5
     link_timeout_s: float = 3.0
@@ -155,6 +186,16 @@ class FlightConfig:
     climb_gain_1_s: float = 1.5
     status_rate_hz: float = 2.0
     land_timeout_s: float = 10.0
+    setup_timeout_s: float = 30.0
+    max_floor_offset_m: float = 0.5
+    preflight_window_s: float = 0.5
+    settled_spread_m: float = 0.05
+    autopilot_pose_timeout_s: float = 90.0
+    disarm_timeout_s: float = 30.0
+    failsafe_land_timeout_s: float = 120.0
+    rejected_retry_s: float = 1.0
+    countdown_after_s: float = 2.0
+    countdown_every_s: float = 5.0
 
 
 SAMPLE_COLUMNS = (
@@ -231,6 +272,39 @@ class SafetyOptions:
     ardupilot_thrust: str = "thrust"
 
 
+_MAV_RESULT_ACCEPTED = 0
+_MAV_RESULT_TEMPORARILY_REJECTED = 1
+_MAV_RESULT_IN_PROGRESS = 5
+
+
+@dataclass(frozen=True, slots=True)
+class _PhaseRule:
+    """One row of the phase table.
+
+    Attributes
+    ----------
+    step:
+        What the phase does on a tick (may change the phase).
+    waits_for:
+        What the phase waits for, in words, for the countdown and the timeout
+        (``None``: it waits for nothing, or is bounded by what it flies).
+    limit_s:
+        The longest the phase may last, on the flight clock (``None``: unbounded here).
+    on_timeout:
+        What a timeout does; by default the flight ends saying what did not come.
+    on_interrupt:
+        What Ctrl-C or SIGTERM does in this phase.
+    """
+
+    step: Callable[[float], None]
+    on_interrupt: Callable[[], None]
+    waits_for: Callable[[], str] | None = None
+    limit_s: Callable[[], float] | None = None
+    on_timeout: Callable[[float], None] | None = None
+    quiet_s: Callable[[], float] | None = None
+    """How long the phase goes before its countdown starts (default ``countdown_after_s``)."""
+
+
 class OffboardFlight:
     """Flies one trajectory over one link (mutable; one instance per flight).
 
@@ -249,7 +323,8 @@ class OffboardFlight:
     lockstep:
         Take time from the vehicle's TIMESYNC ticks (emulator lockstep) instead of ``clock``.
     clock:
-        Real-time clock (ignored in lockstep).
+        Real-time clock (ignored in lockstep): sees the autopilot's timestamps
+        (:meth:`flight.clock.Clock.observe`) and gives the flight time.
     on_tick:
         Called after every control tick with the phase, flight time and the
         current position error norm (the CLI's status line); must be cheap.
@@ -266,7 +341,7 @@ class OffboardFlight:
         config: FlightConfig,
         *,
         lockstep: bool,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
         on_tick: Callable[[Phase, float, float, float], None] | None = None,
         sinks: Sequence[FlightSink] = (),
         safety: SafetyOptions = SafetyOptions(),
@@ -277,7 +352,7 @@ class OffboardFlight:
         self._vehicle = vehicle
         self._config = config
         self._lockstep = lockstep
-        self._clock = clock
+        self._clock: Clock = clock if clock is not None else MonotonicClock()
         self._on_tick = on_tick
         self._sinks = tuple(sinks)
         self._estimator = PoseEstimator()
@@ -294,7 +369,6 @@ class OffboardFlight:
         self._pending: _Pending | None = None
         self._takeoff: Trajectory | None = None
         self._landing: Trajectory | None = None
-        self._land_from: Setpoint | None = None
         self._outcome_after_landing = Outcome.COMPLETED
         self._rows: list[tuple[float, ...]] = []
         self._result = FlightResult(trajectory=trajectory)
@@ -303,6 +377,10 @@ class OffboardFlight:
         # The acceleration the last thrust command makes: the estimator's input.
         self._input_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._floor_z_m = 0.0  # the height the vehicle rested at in preflight
+        # With the autopilot's estimate as pose, the height its estimate rests at
+        # on the ground is the floor (a barometer's offset is no height).
+        self._datum_z_m = 0.0
+        self._datum_taken = False
         self.interrupt_requested = False
         self._safety = safety
         self._profile: AutopilotProfile | None = None
@@ -311,14 +389,11 @@ class OffboardFlight:
         self._last_text = ""
         self._from_autopilot = safety.pose_source == "autopilot"
         self._autopilot_attitude: Quaternion | None = None
-        self._preflight_first_s: float | None = None
-        self._preflight_last_s = 0.0
-        self._preflight_count = 0
-        self._preflight_prev: tuple[float, float, float] | None = None
-        self._max_jump_m = 0.0
-        self._checks_passed = False
-        self._armable_since: float | None = None
+        self._stats = PoseStreamStats()
         self._next_countdown_s = 0.0
+        self._retry_at_s = math.inf  # a TEMPORARILY_REJECTED mode or arm is asked again then
+        self._disarm_backoff_s = 0.5
+        self._last_refusal = ""
         self._forward_next_s = -math.inf
         self._forward_period_s = 1.0 / config.forward_rate_hz
         self._climb_rate = False
@@ -326,10 +401,45 @@ class OffboardFlight:
         if fence is not None:
             m = config.geofence_margin_m
             fence = (fence[0] - m, fence[1] + m, fence[2] - m, fence[3] + m, fence[4] - m, fence[5] + m)
-        self._fence = fence
+        self._fence: Fence | None = fence
         self._last_custom_mode: int | None = None
         self._failsafe_outcome = Outcome.POSE_LOST
         self._link_gap = False
+        self._wall_start = time.monotonic()
+        self._rules = self._phase_table()
+
+    # ------------------------------------------------------------ the table
+    def _phase_table(self) -> dict[Phase, _PhaseRule]:
+        cfg = self._config
+        abort = self._abort_before_arming
+
+        def const(value: float) -> Callable[[], float]:
+            return lambda: value
+
+        return {
+            Phase.CONNECT: _PhaseRule(self._connect, abort),
+            Phase.SETUP: _PhaseRule(self._run_setup, abort, lambda: "answers to the setup requests",
+                                    const(cfg.setup_timeout_s)),
+            Phase.PREFLIGHT: _PhaseRule(self._preflight, abort, self._pose_wait_words, self._pose_wait_limit,
+                                        self._pose_wait_timeout),
+            Phase.READY: _PhaseRule(self._ready, abort, lambda: "the autopilot's pre-arm checks to pass",
+                                    const(cfg.armable_timeout_s)),
+            Phase.STREAM: _PhaseRule(self._stream, abort),
+            Phase.OFFBOARD: _PhaseRule(self._await_mode, abort, self._ack_words, self._ack_limit),
+            Phase.ARM: _PhaseRule(self._await_arm, self._abort_while_arming, self._ack_words, self._ack_limit),
+            Phase.TAKEOFF: _PhaseRule(self._fly_takeoff, self._land_from_here),
+            Phase.TRACK: _PhaseRule(self._fly_track, self._land_from_here),
+            Phase.HOLD: _PhaseRule(self._fly_hold, self._land_from_here),
+            Phase.LAND: _PhaseRule(self._land, self._interrupt_while_landing, lambda: "the vehicle to land",
+                                   self._land_limit, self._land_timeout, self._landing_duration),
+            Phase.DISARM: _PhaseRule(self._disarm, self._ignore_interrupt, lambda: "the autopilot to disarm",
+                                     const(cfg.disarm_timeout_s), self._disarm_timeout),
+            Phase.FAILSAFE_LAND: _PhaseRule(self._failsafe_land, self._ignore_interrupt,
+                                            lambda: "the autopilot's land mode to land and disarm the vehicle",
+                                            const(cfg.failsafe_land_timeout_s), self._failsafe_land_timeout),
+            Phase.LINK_LOST: _PhaseRule(self._link_lost, self._ignore_interrupt),
+            Phase.DONE: _PhaseRule(lambda now: None, self._ignore_interrupt),
+        }
 
     # ---------------------------------------------------------------- helpers
     def _event(self, text: str) -> None:
@@ -342,6 +452,7 @@ class OffboardFlight:
     def _enter(self, phase: Phase) -> None:
         self.phase = phase
         self._phase_start = self._now
+        self._next_countdown_s = self._now + self._config.countdown_after_s
         self._event(f"phase {phase.name}")
 
     def _send_command(self, command: int, params: tuple[float, ...]) -> None:
@@ -349,7 +460,7 @@ class OffboardFlight:
         self._link.queue_command(command, params)
 
     def _command_state(self) -> int | None:
-        """The pending command's MAV_RESULT once acknowledged; resends on timeout.
+        """The pending command's MAV_RESULT once acknowledged (IN_PROGRESS waits on); resends on timeout.
 
         Raises
         ------
@@ -358,15 +469,23 @@ class OffboardFlight:
         """
         p = self._pending
         assert p is not None
-        if p.result is not None:
+        if p.result is not None and p.result != _MAV_RESULT_IN_PROGRESS:
             return p.result
-        if self._now - p.sent_at >= self._config.command_timeout_s:
+        if self._now - p.sent_at >= self._config.command_timeout_s and p.result is None:
             if p.attempts > self._config.command_retries:
                 raise LinkTimeout(f"{_COMMAND_NAMES.get(p.command, p.command)} was never acknowledged")
             self._link.queue_command(p.command, p.params, confirmation=p.attempts)
             p.attempts += 1
             p.sent_at = self._now
         return None
+
+    def _said(self) -> str:
+        return f" (the vehicle said: '{self._last_text}')" if self._last_text else ""
+
+    def _finish(self, outcome: Outcome, why: str) -> None:
+        self._result.outcome = outcome
+        self._event(why)
+        self.phase = Phase.DONE
 
     # ------------------------------------------------------------------ loop
     def run(self) -> FlightResult:
@@ -377,7 +496,7 @@ class OffboardFlight:
         LinkTimeout
             Nothing answered at the address (connect timeout).
         """
-        wall_start = time.monotonic()
+        wall_start = self._wall_start = time.monotonic()
         link = self._link
         cfg = self._config
         link.queue_heartbeat()
@@ -386,65 +505,32 @@ class OffboardFlight:
         last_tick_wall = wall_start
         try:
             while self.phase is not Phase.DONE:
-                wait = cfg.wall_silence_timeout_s if self._lockstep else self._pose_period * 1.5
+                if self._lockstep:
+                    wait = 1.0 if self.phase is Phase.CONNECT else cfg.wall_silence_timeout_s
+                else:
+                    wait = max(0.0, last_tick_wall + self._pose_period * 1.5 - time.monotonic())
                 try:
                     events = link.poll(wait)
                 except LinkTimeout:
-                    events = None
+                    events = []
                 wall = time.monotonic()
-                if events is None:
-                    silent_s = wall - last_datagram_wall
-                    if self.phase is Phase.CONNECT and silent_s > cfg.connect_timeout_s:
-                        rejected = link.stats.unsigned_rejected + link.stats.bad_signatures
-                        hint = (f" ({rejected} packets rejected for missing or wrong signatures: does the vehicle sign "
-                                "with the same key?)") if rejected else ""
-                        raise LinkTimeout(f"no MAVLink heartbeat within {cfg.connect_timeout_s:g} s{hint}") from None
-                    if self._lockstep:
-                        if silent_s > cfg.wall_silence_timeout_s and self.phase is not Phase.CONNECT:
-                            self._now += silent_s
-                            self._finish(Outcome.LINK_LOST, "link lost: the emulator stopped ticking")
-                        if self.phase is Phase.CONNECT:
-                            link.queue_heartbeat()
-                            link.flush()
-                        continue
-                    if self.phase is Phase.CONNECT:
-                        if wall - last_tick_wall > 1.0:
-                            link.queue_heartbeat()
-                            link.flush()
-                            last_tick_wall = wall
-                        continue
-                    self._tick(self._clock(), pose_arrived=False)
-                    link.flush()
-                    last_tick_wall = wall
-                    continue
-                last_datagram_wall = wall
-                tick_ns = None
+                if events:
+                    last_datagram_wall = wall
+                if self.phase is Phase.CONNECT and self._last_heartbeat is None:
+                    self._check_connect_timeout(wall - wall_start)
                 if self._lockstep:
-                    for ev in events:
-                        if isinstance(ev, TickRequest):
-                            tick_ns = ev.time_ns
-                    if tick_ns is None:
-                        now = self._now
-                    else:
-                        now = tick_ns * 1e-9
+                    self._lockstep_step(events, wall - last_datagram_wall)
                 else:
-                    now = self._clock()
-                if tick_ns is not None and now - self._now > cfg.link_timeout_s and self.phase is not Phase.CONNECT:
-                    # Nothing came for longer than the link timeout (in simulated time):
-                    # the link was out even if this very datagram carries a HEARTBEAT.
-                    self._link_gap = True
-                pose_arrived = self._absorb(events, now)
-                if self._lockstep:
-                    if tick_ns is not None:
+                    now = self._realtime_now(events)
+                    pose_arrived = self._absorb(events, now)
+                    if pose_arrived or wall - last_tick_wall >= self._pose_period * 1.5:
                         self._tick(now, pose_arrived)
-                        link.queue_tick_reply(tick_ns)
-                        link.flush()
-                elif pose_arrived or (self.phase is not Phase.CONNECT and wall - last_tick_wall > self._pose_period * 1.5):
-                    self._tick(now, pose_arrived)
-                    link.flush()
-                    if pose_arrived and self._rows:
-                        self._result.latencies_s.append(time.monotonic() - wall)
-                    last_tick_wall = wall
+                        if pose_arrived and self._rows:
+                            self._result.latencies_s.append(time.monotonic() - wall)
+                        last_tick_wall = wall
+                    elif self.interrupt_requested and self.phase in _BEFORE_ARMING:
+                        self._tick(now, pose_arrived)  # at once, not at the next pose
+                link.flush()
         finally:
             self._result.wall_time_s = time.monotonic() - wall_start
             self._result.sim_time_s = self._now
@@ -452,7 +538,54 @@ class OffboardFlight:
                 self._result.samples = np.asarray(self._rows, dtype=float)
         return self._result
 
-    def _absorb(self, events: list[object], now: float) -> bool:
+    def _check_connect_timeout(self, waited_s: float) -> None:
+        cfg = self._config
+        if waited_s <= cfg.connect_timeout_s:
+            return
+        stats = self._link.stats
+        rejected = stats.unsigned_rejected + stats.bad_signatures
+        hint = (f" ({rejected} packets rejected for missing or wrong signatures: does the vehicle sign "
+                "with the same key?)") if rejected else ""
+        if not hint and stats.packets_received:
+            hint = f" ({stats.packets_received} packets came, none a vehicle's HEARTBEAT)"
+        raise LinkTimeout(f"no MAVLink heartbeat within {cfg.connect_timeout_s:g} s{hint}")
+
+    def _lockstep_step(self, events: list[Event], silent_s: float) -> None:
+        """Lockstep: the emulator's TIMESYNC request is the tick; silence past the limit is a lost link."""
+        cfg = self._config
+        tick_ns = None
+        for ev in events:
+            if isinstance(ev, TickRequest):
+                tick_ns = ev.time_ns
+        if tick_ns is None:
+            if not events:
+                if silent_s > cfg.wall_silence_timeout_s and self.phase is not Phase.CONNECT:
+                    self._now += silent_s
+                    self._finish(Outcome.LINK_LOST, "link lost: the emulator stopped ticking")
+                elif self.phase is Phase.CONNECT:
+                    self._link.queue_heartbeat()  # the emulator learns where to send from this
+            self._absorb(events, self._now)
+            if self.interrupt_requested and self.phase in _BEFORE_ARMING:
+                self._tick(self._now, False)
+            return
+        now = tick_ns * 1e-9
+        if now - self._now > cfg.link_timeout_s and self.phase is not Phase.CONNECT:
+            # Nothing came for longer than the link timeout (in simulated time):
+            # the link was out even if this very datagram carries a HEARTBEAT.
+            self._link_gap = True
+        pose_arrived = self._absorb(events, now)
+        self._tick(now, pose_arrived)
+        self._link.queue_tick_reply(tick_ns)
+
+    def _realtime_now(self, events: list[Event]) -> float:
+        """Real time: the clock, after it has seen the autopilot's stamps in ``events``."""
+        clock = self._clock
+        for ev in events:
+            if isinstance(ev, (LocalPosition, AttitudeReport)):
+                clock.observe(ev.time_s)
+        return max(self._now, clock.now())
+
+    def _absorb(self, events: list[Event], now: float) -> bool:
         pose_arrived = False
         for ev in events:
             if isinstance(ev, MocapPose):
@@ -460,28 +593,16 @@ class OffboardFlight:
                     continue
                 self._pose(ev.capture_time_s, now, ev.position_m, ev.attitude)
                 pose_arrived = True
-                if self._safety.forward_mocap and now >= self._forward_next_s and self._profile is not None:
-                    self._forward_next_s = now + self._forward_period_s
-                    if self._profile.forward_message == "ODOMETRY":
-                        self._link.queue_vision_odometry(ev.capture_time_s, ev.position_m, ev.attitude)
-                    else:
-                        self._link.queue_vision_position_estimate(ev.capture_time_s, ev.position_m, ev.attitude)
+                self._forward(ev, now)
             elif isinstance(ev, LocalPosition):
                 if self._from_autopilot and self._autopilot_attitude is not None:
-                    self._pose(ev.time_s, now, ev.position_m, self._autopilot_attitude)
+                    x, y, z = ev.position_m
+                    self._pose(ev.time_s, now, (x, y, z - self._datum_z_m), self._autopilot_attitude)
                     pose_arrived = True
             elif isinstance(ev, AttitudeReport):
                 self._autopilot_attitude = ev.attitude
             elif isinstance(ev, Heartbeat):
-                if self._last_heartbeat is not None and self._last_heartbeat.armed != ev.armed:
-                    self._now = max(self._now, now)
-                    self._event("vehicle reports " + ("armed" if ev.armed else "disarmed"))
-                if ev.custom_mode != self._last_custom_mode and self._last_custom_mode is not None:
-                    self._now = max(self._now, now)
-                    self._event(f"vehicle mode now custom_mode {ev.custom_mode}")
-                self._last_custom_mode = ev.custom_mode
-                self._last_heartbeat = ev
-                self._last_heartbeat_s = now
+                self._heartbeat(ev, now)
             elif isinstance(ev, CommandAck):
                 if self._setup is not None and self._setup.offer(ev):
                     pass
@@ -500,46 +621,378 @@ class OffboardFlight:
                 self._event(f"vehicle says: {ev.text}")
         return pose_arrived
 
+    def _forward(self, pose: MocapPose, now: float) -> None:
+        if self._safety.forward_mocap and now >= self._forward_next_s and self._profile is not None:
+            self._forward_next_s = now + self._forward_period_s
+            if self._profile.forward_message == "ODOMETRY":
+                self._link.queue_vision_odometry(pose.capture_time_s, pose.position_m, pose.attitude)
+            else:
+                self._link.queue_vision_position_estimate(pose.capture_time_s, pose.position_m, pose.attitude)
+
+    def _heartbeat(self, hb: Heartbeat, now: float) -> None:
+        if self._last_heartbeat is not None and self._last_heartbeat.armed != hb.armed:
+            self._now = max(self._now, now)
+            self._event("vehicle reports " + ("armed" if hb.armed else "disarmed"))
+        if hb.custom_mode != self._last_custom_mode and self._last_custom_mode is not None:
+            self._now = max(self._now, now)
+            self._event(f"vehicle mode now custom_mode {hb.custom_mode}")
+        self._last_custom_mode = hb.custom_mode
+        self._last_heartbeat = hb
+        self._last_heartbeat_s = now
+
     def _pose(self, capture_s: float, now: float, position_m: tuple[float, float, float], attitude: Quaternion) -> None:
         self._estimator.update(capture_s, now, position_m, attitude, self._input_acceleration)
         self._poses += 1
         if self.phase is Phase.PREFLIGHT:
-            if self._preflight_first_s is None:
-                self._preflight_first_s = now
-            self._preflight_last_s = now
-            self._preflight_count += 1
-            prev = self._preflight_prev
-            if prev is not None:
-                self._max_jump_m = max(self._max_jump_m, math.dist(prev, position_m))
-            self._preflight_prev = position_m
+            self._stats.add(now, position_m)
 
     # ------------------------------------------------------------------ tick
     def _tick(self, now: float, pose_arrived: bool) -> None:
         self._now = now
-        link, cfg = self._link, self._config
         if now >= self._next_heartbeat_s:
-            link.queue_heartbeat()
+            self._link.queue_heartbeat()
             self._next_heartbeat_s = now + 1.0
-        if self.phase is Phase.LINK_LOST:
-            self._link_lost(now)
-            return
-        gap, self._link_gap = self._link_gap, False
-        if self.phase is not Phase.CONNECT and (gap or now - self._last_heartbeat_s > cfg.link_timeout_s):
-            if self.phase in (Phase.CONNECT, Phase.PREFLIGHT, Phase.STREAM, Phase.OFFBOARD):
-                self._finish(Outcome.LINK_LOST, f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s (before arming)")
-                return
-            self._event(f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s; link lost, waiting up to "
-                        f"{cfg.link_lost_wait_s:g} s for it to return")
-            self._enter(Phase.LINK_LOST)
-            self._pending = None
+        if self.phase is not Phase.LINK_LOST and self._link_watchdog(now):
             return
         if self.interrupt_requested:
             self.interrupt_requested = False
-            self._interrupt()
-        self._advance_phase(now)
+            self._rules[self.phase].on_interrupt()
         if self.phase is Phase.DONE:
             return
-        self._control(now, pose_arrived)
+        phase = self.phase
+        rule = self._rules[phase]
+        rule.step(now)
+        if self.phase is phase and rule.limit_s is not None:
+            self._watch_wait(now, rule)
+        if self.phase is not Phase.DONE and self.phase is not Phase.LINK_LOST:
+            self._control(now, pose_arrived)
+
+    def _watch_wait(self, now: float, rule: _PhaseRule) -> None:
+        """The phase's time limit and, while it waits, a countdown line."""
+        assert rule.limit_s is not None
+        limit = rule.limit_s()
+        elapsed = now - self._phase_start
+        what = rule.waits_for() if rule.waits_for is not None else "the phase to end"
+        if elapsed > limit:
+            if rule.on_timeout is not None:
+                rule.on_timeout(now)
+            else:
+                self._timeout_before_arming(f"waited {limit:g} s for {what}")
+            return
+        quiet = rule.quiet_s() if rule.quiet_s is not None else self._config.countdown_after_s
+        if now >= self._next_countdown_s and elapsed >= quiet:
+            self._next_countdown_s = now + self._config.countdown_every_s
+            text = f"{self.phase.name}: waiting for {what}: {limit - elapsed:.0f} s left{self._said()}"
+            self._event(text)
+            log.warning("%s", text)
+
+    def _timeout_before_arming(self, why: str) -> None:
+        outcome = Outcome.REJECTED if self.phase in (Phase.OFFBOARD, Phase.ARM) else Outcome.PREFLIGHT_FAILED
+        if outcome is Outcome.REJECTED and self._last_refusal:
+            why += f"; last answer: {self._last_refusal}"
+        if self.phase is Phase.ARM:
+            self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))  # in case the last request went through
+        self._finish(outcome, f"{self.phase.name.lower()} timed out: {why}{self._said()}; nothing flew")
+
+    def _link_watchdog(self, now: float) -> bool:
+        """True (and the phase changed) when the autopilot has been silent too long."""
+        cfg = self._config
+        gap, self._link_gap = self._link_gap, False
+        if self.phase is Phase.CONNECT or not (gap or now - self._last_heartbeat_s > cfg.link_timeout_s):
+            return False
+        if self.phase in _BEFORE_ARMING:
+            self._finish(Outcome.LINK_LOST, f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s (before arming)")
+            return True
+        self._event(f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s; link lost, waiting up to "
+                    f"{cfg.link_lost_wait_s:g} s for it to return")
+        self._enter(Phase.LINK_LOST)
+        self._pending = None
+        return True
+
+    # ------------------------------------------------------- interrupt rules
+    def _abort_before_arming(self) -> None:
+        self._event("interrupt before arming")
+        self._finish(Outcome.ABORTED_BEFORE_ARMING, "stopped before arming")
+
+    def _abort_while_arming(self) -> None:
+        # The arm request may have gone through: disarm before leaving.
+        self._event("interrupt while arming: disarming")
+        self._outcome_after_landing = Outcome.ABORTED_BEFORE_ARMING
+        self._enter(Phase.DISARM)
+        self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+
+    def _land_from_here(self) -> None:
+        self._event("interrupt: landing from the current position")
+        self._outcome_after_landing = Outcome.INTERRUPTED
+        self._start_landing(self._reference(self._now))
+
+    def _interrupt_while_landing(self) -> None:
+        self._event("interrupt while landing: landing goes on")
+        self._outcome_after_landing = Outcome.INTERRUPTED
+
+    def _ignore_interrupt(self) -> None:
+        self._event(f"interrupt in {self.phase.name}: the vehicle is already on its way down or the autopilot has it")
+
+    # ---------------------------------------------------------------- phases
+    def _connect(self, now: float) -> None:
+        hb = self._last_heartbeat
+        if hb is None:
+            return
+        try:
+            self._profile = resolve_profile(self._safety.autopilot, hb.autopilot)
+        except ConfigError as exc:
+            self._finish(Outcome.ABORTED_BEFORE_ARMING, f"connect: {exc}")
+            return
+        self._event(f"connect: autopilot {hb.autopilot} ({self._profile.name}) type {hb.vehicle_type} "
+                    f"system {hb.system_id} component {hb.component_id}")
+        self._enter(Phase.SETUP)
+        self._start_setup(self._profile)
+
+    def _start_setup(self, profile: AutopilotProfile) -> None:
+        cfg = self._config
+        self._climb_rate = profile.name == "ardupilot" and self._safety.ardupilot_thrust == "climb_rate"
+        if self._climb_rate:
+            self._estimator.configure(_NO_INPUT_TUNING)
+        self._setup = SetupSequence(
+            self._link, profile, self._vehicle, climb_rate=self._climb_rate,
+            pose_rate_hz=cfg.expected_pose_rate_hz if self._from_autopilot else None, status_rate_hz=cfg.status_rate_hz,
+            command_timeout_s=cfg.command_timeout_s, command_retries=cfg.command_retries, event=self._event)
+
+    def _run_setup(self, now: float) -> None:
+        setup = self._setup
+        assert setup is not None
+        done, why = setup.advance(now)
+        if why is not None:
+            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
+        elif done:
+            self._vehicle = setup.vehicle  # with the hover thrust the autopilot reported
+            self._stats = PoseStreamStats(self._config.preflight_window_s)
+            self._enter(Phase.PREFLIGHT)
+
+    def _pose_wait_words(self) -> str:
+        stats = self._stats
+        if self._from_autopilot:
+            settle = (f", still within {self._config.settled_spread_m * 100:g} cm for {self._config.preflight_window_s:g} s"
+                      f" (moved {stats.spread_m * 100:.1f} cm)" if stats.count else "")
+            return f"a fresh pose stream from the autopilot's estimate (LOCAL_POSITION_NED){settle}; {stats.count} poses so far"
+        return f"a fresh pose stream from the {self._safety.pose_source} ({stats.count} poses so far)"
+
+    def _pose_wait_limit(self) -> float:
+        cfg = self._config
+        return cfg.autopilot_pose_timeout_s if self._from_autopilot else cfg.preflight_timeout_s
+
+    def _pose_wait_timeout(self, now: float) -> None:
+        self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: no fresh pose stream within "
+                     f"{self._pose_wait_limit():g} s ({self._poses} poses from the {self._safety.pose_source}){self._said()}")
+
+    def _preflight(self, now: float) -> None:
+        cfg = self._config
+        stats = self._stats
+        if (self._poses < cfg.preflight_poses or stats.span_s < cfg.preflight_window_s
+                or self._estimator.estimate(now).age_s >= cfg.pose_timeout_s):
+            return
+        if self._from_autopilot and stats.spread_m > cfg.settled_spread_m:
+            return  # the autopilot's estimate is still converging (PX4's swings for a few seconds)
+        if self._from_autopilot and not self._datum_taken:
+            self._datum_taken = True
+            # The estimate's height on the ground is the floor: re-read the poses from it.
+            self._datum_z_m = self._stats.resting_z_m
+            if abs(self._datum_z_m) > 0.005:
+                self._event(f"preflight: the autopilot's estimate rests at z = {self._datum_z_m:.3f} m; "
+                            "taking that height as the floor")
+            if abs(self._datum_z_m) > cfg.max_floor_offset_m:
+                self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: the autopilot's estimate rests at z = "
+                             f"{self._datum_z_m:.3f} m, more than {cfg.max_floor_offset_m:g} m from the floor: "
+                             "is its estimator converged?")
+                return
+            self._estimator = PoseEstimator()
+            if self._climb_rate:
+                self._estimator.configure(_NO_INPUT_TUNING)
+            self._poses = 0
+            self._stats = PoseStreamStats(cfg.preflight_window_s)
+            return
+        state = self._estimator.estimate(now)
+        self._floor_z_m = state.position_m[2]
+        why, passed = preflight_checks(
+            state.position_m, self._stats, vehicle=self._vehicle, trajectory=self._trajectory, fence=self._fence,
+            status=self._sys_status, expected_rate_hz=cfg.expected_pose_rate_hz,
+            min_rate_fraction=cfg.min_pose_rate_fraction, max_jump_m=cfg.max_pose_jump_m,
+            min_battery_pct=cfg.min_battery_pct)
+        for text in passed:
+            self._event(text)
+        if why is not None:
+            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
+            return
+        self._enter(Phase.READY)
+        self._ready(now)
+
+    def _ready(self, now: float) -> None:
+        status = self._sys_status
+        if status is None or status.armable:
+            if now > self._phase_start:
+                self._event("preflight: the autopilot is armable")
+            self._event("preflight passed")
+            self._enter(Phase.STREAM)
+
+    def _stream(self, now: float) -> None:
+        if now - self._phase_start < self._config.stream_before_offboard_s:
+            return
+        assert self._profile is not None
+        if self._safety.dry_run:
+            self._finish(Outcome.DRY_RUN, self._dry_run_summary(now))
+            return
+        self._enter(Phase.OFFBOARD)
+        self._send_command(MAV_CMD_DO_SET_MODE, self._profile.offboard_mode)
+
+    def _ack_words(self) -> str:
+        what = "the mode switch" if self.phase is Phase.OFFBOARD else "arming"
+        return f"the autopilot to accept {what}"
+
+    def _ack_limit(self) -> float:
+        return self._config.armable_timeout_s
+
+    def _await_mode(self, now: float) -> None:
+        if self._answered(now):
+            assert self._profile is not None
+            self._enter(Phase.ARM)
+            self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+
+    def _await_arm(self, now: float) -> None:
+        if self._answered(now):
+            self._start_takeoff(now)
+
+    def _answered(self, now: float) -> bool:
+        """True once the pending mode or arm request is accepted; a refusal ends the flight,
+        TEMPORARILY_REJECTED asks again every ``rejected_retry_s`` (the phase's limit ends that)."""
+        if self._pending is None:
+            if now >= self._retry_at_s:
+                self._retry_at_s = math.inf
+                assert self._profile is not None
+                if self.phase is Phase.OFFBOARD:
+                    self._send_command(MAV_CMD_DO_SET_MODE, self._profile.offboard_mode)
+                else:
+                    self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
+            return False
+        try:
+            result = self._command_state()
+        except LinkTimeout as exc:
+            self._pending = None
+            self._finish(Outcome.REJECTED, f"{exc}{self._said()}; stopping before anything flies")
+            return False
+        if result is None:
+            return False
+        command = self._pending.command
+        self._pending = None
+        if result == _MAV_RESULT_ACCEPTED:
+            return True
+        rejected = CommandRejected(command, _COMMAND_NAMES.get(command, "command"), result)
+        what = f"{self._profile.offboard_mode_name} " if self.phase is Phase.OFFBOARD and self._profile else ""
+        if result == _MAV_RESULT_TEMPORARILY_REJECTED:
+            # Not ready yet (PX4's estimator, a pre-arm check): ask again until the phase's limit.
+            self._last_refusal = f"{what}{rejected}"
+            self._event(f"{what}{rejected}{self._said()}; asking again in {self._config.rejected_retry_s:g} s")
+            self._retry_at_s = now + self._config.rejected_retry_s
+            return False
+        self._finish(Outcome.REJECTED, f"{what}{rejected}{self._said()}; stopping before anything flies")
+        return False
+
+    def _fly_takeoff(self, now: float) -> None:
+        assert self._takeoff is not None
+        if now - self._phase_start >= self._takeoff.duration_s:
+            self._t0 = now
+            self._enter(Phase.TRACK)
+
+    def _fly_track(self, now: float) -> None:
+        if self._t0 is not None and now - self._t0 >= self._trajectory.duration_s:
+            self._enter(Phase.HOLD)
+
+    def _fly_hold(self, now: float) -> None:
+        if now - self._phase_start >= self._config.hold_s:
+            self._start_landing(self._reference(now))
+
+    def _landing_duration(self) -> float:
+        assert self._landing is not None
+        return self._landing.duration_s
+
+    def _land_limit(self) -> float:
+        return self._landing_duration() + self._config.land_timeout_s
+
+    def _land_timeout(self, now: float) -> None:
+        # Still in the air long after the descent should have ended (a true mass far
+        # from the believed one, ground effect, a land detector that disagrees): let
+        # the autopilot land.
+        assert self._profile is not None
+        self._event(f"failsafe: not landed {self._config.land_timeout_s:g} s after the descent; switching the "
+                    f"autopilot to {self._profile.land_mode_name}")
+        self._failsafe_outcome = self._outcome_after_landing
+        self._enter(Phase.FAILSAFE_LAND)
+        self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+
+    def _land(self, now: float) -> None:
+        if self._landed_state == 1 or self._looks_landed(now):
+            if self._landed_since is None:
+                self._landed_since = now
+            if now - self._landed_since >= self._config.landed_confirm_s:
+                self._event("landed")
+                self._enter(Phase.DISARM)
+                self._disarm_backoff_s = 0.5
+                self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+        else:
+            self._landed_since = None
+
+    def _disarm(self, now: float) -> None:
+        if self._last_heartbeat is not None and not self._last_heartbeat.armed:
+            self._finish(self._outcome_after_landing, "disarmed")
+            return
+        if self._pending is None:
+            if now >= self._retry_at_s:
+                self._retry_at_s = math.inf
+                self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+            return
+        try:
+            result = self._command_state()
+        except LinkTimeout:
+            self._pending = None
+            self._event("disarm was never acknowledged; asking again")
+            self._retry_at_s = now + self._disarm_backoff_s
+            return
+        if result == _MAV_RESULT_ACCEPTED:
+            self._finish(self._outcome_after_landing, "disarmed")
+        elif result is not None:
+            # The autopilot's land detector has not agreed yet: ask again, less and less often.
+            self._pending = None
+            self._event(f"disarm refused ({CommandRejected.RESULT_NAMES.get(result, result)}){self._said()}; "
+                        f"asking again in {self._disarm_backoff_s:g} s")
+            self._retry_at_s = now + self._disarm_backoff_s
+            self._disarm_backoff_s = min(2.0 * self._disarm_backoff_s, 8.0)
+
+    def _disarm_timeout(self, now: float) -> None:
+        outcome = self._outcome_after_landing
+        if outcome is Outcome.ABORTED_BEFORE_ARMING:
+            self._finish(outcome, f"interrupted while arming; the vehicle did not confirm disarming within "
+                         f"{self._config.disarm_timeout_s:g} s{self._said()}: check it")
+            return
+        self._finish(Outcome.NOT_DISARMED, f"the vehicle still reports armed {self._config.disarm_timeout_s:g} s after "
+                     f"landing{self._said()}: disarm it by hand")
+
+    def _failsafe_land(self, now: float) -> None:
+        if self._last_heartbeat is not None and not self._last_heartbeat.armed:
+            self._finish(self._failsafe_outcome, "failsafe: vehicle landed and disarmed")
+        elif self._pending is not None and self._pending.result is None:
+            try:
+                self._command_state()
+            except LinkTimeout:
+                self._event("the land mode was never acknowledged; still commanding a level descent")
+                self._pending = None
+        elif self._pending is not None and self._pending.result is not None:
+            if self._pending.result != _MAV_RESULT_ACCEPTED:
+                self._event(f"land mode refused ({CommandRejected.RESULT_NAMES.get(self._pending.result, self._pending.result)}); "
+                            "still commanding a level descent")
+            self._pending = None
+
+    def _failsafe_land_timeout(self, now: float) -> None:
+        self._finish(self._failsafe_outcome, f"failsafe: the vehicle still reports armed "
+                     f"{self._config.failsafe_land_timeout_s:g} s after the land mode was asked for{self._said()}: check it")
 
     def _link_lost(self, now: float) -> None:
         # Setpoints stop: the autopilot's own setpoint-loss failsafe owns the
@@ -564,220 +1017,6 @@ class OffboardFlight:
         if now - self._phase_start > cfg.link_lost_wait_s + (60.0 if back else 0.0):
             self._finish(Outcome.LINK_LOST, "link lost: the autopilot's own failsafe has the vehicle")
 
-    def _interrupt(self) -> None:
-        if self.phase in (Phase.TAKEOFF, Phase.TRACK, Phase.HOLD):
-            self._event("interrupt: landing from the current position")
-            self._outcome_after_landing = Outcome.INTERRUPTED
-            self._start_landing(self._reference(self._now))
-        elif self.phase <= Phase.ARM:
-            self._event("interrupt before arming")
-            self._finish(Outcome.ABORTED_BEFORE_ARMING, "stopped before arming")
-        elif self.phase is Phase.LAND:
-            self._outcome_after_landing = Outcome.INTERRUPTED
-
-    def _finish(self, outcome: Outcome, why: str) -> None:
-        self._result.outcome = outcome
-        self._event(why)
-        self.phase = Phase.DONE
-
-    def _advance_phase(self, now: float) -> None:
-        cfg = self._config
-        phase = self.phase
-        elapsed = now - self._phase_start
-        if phase is Phase.CONNECT:
-            hb = self._last_heartbeat
-            if hb is not None:
-                try:
-                    self._profile = resolve_profile(self._safety.autopilot, hb.autopilot)
-                except ConfigError as exc:
-                    self._finish(Outcome.ABORTED_BEFORE_ARMING, f"connect: {exc}")
-                    return
-                self._event(f"connect: autopilot {hb.autopilot} ({self._profile.name}) type {hb.vehicle_type} "
-                            f"system {hb.system_id} component {hb.component_id}")
-                self._enter(Phase.PREFLIGHT)
-                self._start_setup(self._profile)
-        elif phase is Phase.PREFLIGHT:
-            if not self._setup_done(now):
-                return
-            if not self._checks_passed:
-                if self._poses >= cfg.preflight_poses and self._estimator.estimate(now).age_s < cfg.pose_timeout_s:
-                    why = self._preflight_checks(now)
-                    if why is not None:
-                        self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
-                        return
-                    self._checks_passed = True
-                elif elapsed > cfg.preflight_timeout_s:
-                    self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: no fresh pose stream within {cfg.preflight_timeout_s:g} s "
-                                 f"({self._poses} poses from the {self._safety.pose_source})")
-                    return
-                else:
-                    return
-            if self._wait_armable(now):
-                self._event("preflight passed")
-                self._enter(Phase.STREAM)
-        elif phase is Phase.STREAM:
-            if elapsed >= cfg.stream_before_offboard_s:
-                assert self._profile is not None
-                if self._safety.dry_run:
-                    self._finish(Outcome.DRY_RUN, self._dry_run_summary(now))
-                    return
-                self._enter(Phase.OFFBOARD)
-                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.offboard_mode)
-        elif phase in (Phase.OFFBOARD, Phase.ARM):
-            result = self._command_state()
-            if result is None:
-                return
-            if result != 0:
-                command = self._pending.command if self._pending else 0
-                rejected = CommandRejected(command, _COMMAND_NAMES.get(command, "command"), result)
-                said = f" (the vehicle said: '{self._last_text}')" if self._last_text else ""
-                what = f"{self._profile.offboard_mode_name} " if phase is Phase.OFFBOARD and self._profile else ""
-                self._finish(Outcome.REJECTED, f"{what}{rejected}{said}; stopping before anything flies")
-                return
-            self._pending = None
-            if phase is Phase.OFFBOARD:
-                self._enter(Phase.ARM)
-                self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
-            else:
-                self._start_takeoff(now)
-        elif phase is Phase.TAKEOFF:
-            assert self._takeoff is not None
-            if elapsed >= self._takeoff.duration_s:
-                self._t0 = now
-                self._enter(Phase.TRACK)
-        elif phase is Phase.TRACK:
-            if self._t0 is not None and now - self._t0 >= self._trajectory.duration_s:
-                self._enter(Phase.HOLD)
-        elif phase is Phase.HOLD:
-            if elapsed >= cfg.hold_s:
-                self._start_landing(self._reference(now))
-        elif phase is Phase.LAND:
-            assert self._landing is not None
-            if elapsed > self._landing.duration_s + cfg.land_timeout_s and self._profile is not None:
-                # Still in the air long after the descent should have ended (a true
-                # mass far from the believed one, ground effect...): let the autopilot land.
-                self._event(f"failsafe: not landed {cfg.land_timeout_s:g} s after the descent; switching the "
-                            f"autopilot to {self._profile.land_mode_name}")
-                self._failsafe_outcome = self._outcome_after_landing
-                self._enter(Phase.FAILSAFE_LAND)
-                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
-                return
-            if self._landed_state == 1 or self._looks_landed(now):
-                if self._landed_since is None:
-                    self._landed_since = now
-                if now - self._landed_since >= cfg.landed_confirm_s:
-                    self._event("landed")
-                    self._enter(Phase.DISARM)
-                    self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
-            else:
-                self._landed_since = None
-        elif phase is Phase.DISARM:
-            heartbeat_disarmed = self._last_heartbeat is not None and not self._last_heartbeat.armed
-            result = self._command_state()
-            if result == 0 or heartbeat_disarmed:
-                self._finish(self._outcome_after_landing, "disarmed")
-            elif result is not None:
-                self._event(f"disarm refused (result {result}); idling until the autopilot disarms")
-                self._pending = None
-                self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
-        elif phase is Phase.FAILSAFE_LAND:
-            if self._last_heartbeat is not None and not self._last_heartbeat.armed:
-                self._finish(self._failsafe_outcome, "failsafe: vehicle landed and disarmed")
-            elif self._pending is not None and self._pending.result is None:
-                try:
-                    self._command_state()
-                except LinkTimeout:
-                    self._event("the land mode was never acknowledged; still commanding a level descent")
-                    self._pending = None
-            elif self._pending is not None and self._pending.result is not None:
-                if self._pending.result != 0:
-                    self._event(f"land mode refused ({CommandRejected.RESULT_NAMES.get(self._pending.result, self._pending.result)}); "
-                                "still commanding a level descent")
-                self._pending = None
-
-    # -------------------------------------------------------------- preflight
-    def _start_setup(self, profile: AutopilotProfile) -> None:
-        cfg = self._config
-        self._climb_rate = profile.name == "ardupilot" and self._safety.ardupilot_thrust == "climb_rate"
-        if self._climb_rate:
-            self._estimator.configure(_NO_INPUT_TUNING)
-        self._setup = SetupSequence(
-            self._link, profile, self._vehicle, climb_rate=self._climb_rate,
-            pose_rate_hz=cfg.expected_pose_rate_hz if self._from_autopilot else None, status_rate_hz=cfg.status_rate_hz,
-            command_timeout_s=cfg.command_timeout_s, command_retries=cfg.command_retries, event=self._event)
-
-    def _setup_done(self, now: float) -> bool:
-        """Advance the setup requests; True once all are answered (or given up)."""
-        setup = self._setup
-        assert setup is not None
-        done, why = setup.advance(now)
-        if why is not None:
-            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
-            return False
-        if done:
-            self._vehicle = setup.vehicle  # with the hover thrust the autopilot reported
-        return done
-
-    def _preflight_checks(self, now: float) -> str | None:
-        """Every check before arming; the reason of the first failure, or None."""
-        cfg = self._config
-        state = self._estimator.estimate(now)
-        x, y, z = state.position_m
-        self._floor_z_m = z
-        span = self._preflight_last_s - (self._preflight_first_s or self._preflight_last_s)
-        if self._preflight_count >= 2 and span > 0:
-            rate = (self._preflight_count - 1) / span
-            self._event(f"preflight: pose rate {rate:.1f} Hz (expected {cfg.expected_pose_rate_hz:g})")
-            if rate < cfg.min_pose_rate_fraction * cfg.expected_pose_rate_hz:
-                return (f"pose rate {rate:.1f} Hz is below {cfg.min_pose_rate_fraction:g} x the expected "
-                        f"{cfg.expected_pose_rate_hz:g} Hz")
-        if self._max_jump_m > cfg.max_pose_jump_m:
-            return f"the pose jumped {self._max_jump_m:.3f} m between two samples on the ground (limit {cfg.max_pose_jump_m:g} m)"
-        # Mocap noise puts a vehicle on the floor a few mm below z = 0: allow 5 cm.
-        if not self._vehicle.contains((x, y, z + 0.05)) and not self._vehicle.contains((x, y, z - 0.05)):
-            return f"vehicle at {_fmt(state.position_m)} is outside the flight volume"
-        self._event(f"preflight: pose at {_fmt(state.position_m)}, no jumps (largest step {self._max_jump_m:.3f} m)")
-        if self._fence is not None:
-            if not self._inside_fence(state.position_m):
-                return f"vehicle at {_fmt(state.position_m)} is outside the geofence {_fmt6(self._fence)}"
-            n = max(2, int(self._trajectory.duration_s * 20.0) + 1)
-            for i in range(n):
-                p = self._trajectory.sample(self._trajectory.duration_s * i / (n - 1)).position_m
-                if not self._inside_fence(p):
-                    return f"the trajectory leaves the geofence {_fmt6(self._fence)} at {_fmt(p)}"
-            self._event(f"preflight: trajectory inside the geofence {_fmt6(self._fence)}")
-        status = self._sys_status
-        if status is not None and status.battery_remaining_pct >= 0:
-            if status.battery_remaining_pct < cfg.min_battery_pct:
-                return f"battery at {status.battery_remaining_pct} % (minimum {cfg.min_battery_pct:g} %)"
-            self._event(f"preflight: battery {status.battery_remaining_pct} %, {status.battery_voltage_v:.2f} V")
-        else:
-            self._event("preflight: battery not reported")
-        return None
-
-    def _wait_armable(self, now: float) -> bool:
-        status = self._sys_status
-        if status is None or status.armable:
-            if self._armable_since is not None:
-                self._event("preflight: the autopilot is armable")
-            return True
-        cfg = self._config
-        if self._armable_since is None:
-            self._armable_since = now
-            self._next_countdown_s = now
-        left = cfg.armable_timeout_s - (now - self._armable_since)
-        said = f" (last message: '{self._last_text}')" if self._last_text else ""
-        if left <= 0:
-            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: the autopilot did not become armable within "
-                         f"{cfg.armable_timeout_s:g} s{said}")
-            return False
-        if now >= self._next_countdown_s:
-            self._next_countdown_s = now + 5.0
-            text = f"waiting for the autopilot to become armable (pre-arm checks failing): {left:.0f} s left{said}"
-            self._event(text)
-            log.warning("%s", text)
-        return False
-
     def _dry_run_summary(self, now: float) -> str:
         profile = self._profile
         assert profile is not None
@@ -785,18 +1024,13 @@ class OffboardFlight:
         first = self._trajectory.waypoints_m[0]
         mode = ", ".join(f"{v:g}" for v in profile.offboard_mode)
         return (f"dry run: every check passed. Would switch to {profile.offboard_mode_name} (MAV_CMD_DO_SET_MODE {mode}), "
-                f"arm, take off from {_fmt(start)} to {_fmt(tuple(first))}, fly the {self._trajectory.kind} trajectory "
+                f"arm, take off from {format_point(start)} to {format_point(tuple(first))}, fly the {self._trajectory.kind} trajectory "
                 f"for {self._trajectory.duration_s:.1f} s, hold {self._config.hold_s:g} s, land at "
                 f"{self._config.land_speed_m_s:g} m/s and disarm; nothing was armed")
 
-    def _inside_fence(self, p: tuple[float, float, float] | Sequence[float]) -> bool:
-        f = self._fence
-        assert f is not None
-        return f[0] <= p[0] <= f[1] and f[2] <= p[1] <= f[3] and f[4] <= p[2] <= f[5]
-
     def _looks_landed(self, now: float) -> bool:
         state = self._estimator.estimate(now)
-        return state.position_m[2] < 0.03 and abs(state.velocity_m_s[2]) < 0.1
+        return state.position_m[2] < self._floor_z_m + _ON_FLOOR_M and abs(state.velocity_m_s[2]) < 0.1
 
     def _start_takeoff(self, now: float) -> None:
         start = self._estimator.estimate(now).position_m
@@ -827,7 +1061,7 @@ class OffboardFlight:
     def _control(self, now: float, pose_arrived: bool) -> None:
         phase = self.phase
         link = self._link
-        if phase < Phase.TAKEOFF or phase is Phase.DISARM:
+        if phase in _BEFORE_ARMING or phase is Phase.ARM or phase is Phase.DISARM:
             # Proof of life before OFFBOARD and after landing: level, zero thrust.
             yaw = self._estimator.estimate(now).yaw_rad if self._estimator.initialized else 0.0
             link.queue_attitude_target(now, 0.0, 0.0, yaw, 0.0)
@@ -847,8 +1081,8 @@ class OffboardFlight:
         fence = self._fence
         if fence is not None and phase is not Phase.LAND:
             p = state.position_m
-            if not (fence[0] <= p[0] <= fence[1] and fence[2] <= p[1] <= fence[3] and fence[4] <= p[2] <= fence[5]):
-                self._event(f"failsafe: geofence breach at {_fmt(p)} (fence {_fmt6(fence)}); landing from here")
+            if not inside_fence(fence, p):
+                self._event(f"failsafe: geofence breach at {format_point(p)} (fence {format_fence(fence)}); landing from here")
                 self._outcome_after_landing = Outcome.GEOFENCE
                 here = self._reference(now)
                 self._start_landing(dataclasses.replace(here, position_m=(p[0], p[1], max(p[2], 0.0))))
@@ -932,10 +1166,3 @@ class OffboardFlight:
         if self._on_tick is not None:
             self._on_tick(self.phase, now, mission_t, math.dist(p, pd))
 
-
-def _fmt(p: tuple[float, ...] | Sequence[float]) -> str:
-    return "[" + ", ".join(f"{v:.3f}" for v in p) + "]"
-
-
-def _fmt6(f: tuple[float, ...]) -> str:
-    return f"x {f[0]:g}..{f[1]:g}, y {f[2]:g}..{f[3]:g}, z {f[4]:g}..{f[5]:g} m"

@@ -30,6 +30,7 @@ from typing import Any, Literal, Self
 import numpy as np
 import yaml
 
+from flight.clock import VehicleClock
 from flight.control import GeometricController, PDController
 from flight.errors import ConfigError, LinkTimeout
 from flight.flightplan import FlightPlan, make_flight_plan
@@ -338,12 +339,11 @@ def _fly_over(
     on_flight: Callable[[OffboardFlight], None] | None, sinks: Sequence[FlightSink],
     fence: tuple[float, ...] | None = None,
 ) -> FlightResult:
-    speed = options.speed or 1.0
     wall_start = time.monotonic()
-
-    def clock() -> float:
-        return (time.monotonic() - wall_start) * speed
-
+    # Real time runs on the vehicle's clock (its telemetry's stamps), expected to
+    # run at ``speed`` times the wall: a firmware simulation sped up, or slowed
+    # by a busy machine, is flown on the time it lives in.
+    clock = VehicleClock(options.speed or 1.0)
     flight: OffboardFlight | None = None
 
     def stamp() -> int:
@@ -380,7 +380,7 @@ def _fly_over(
         link.close()
     stats = link.stats
     counters = (f"link: {stats.packets_received} packets in, {stats.packets_sent} out, "
-                f"{stats.bad_packets} bad, {stats.foreign_packets} foreign")
+                f"{stats.bad_packets} bad, {stats.unknown_packets} of unknown messages, {stats.foreign_packets} foreign")
     if key is not None:
         counters += f", signed; {stats.unsigned_rejected} unsigned and {stats.bad_signatures} wrongly signed rejected"
     result.events.append((round(result.sim_time_s, 6), counters))

@@ -96,7 +96,7 @@ def test_that_both_autopilot_flavours_fly_through_the_connect_path(mission_file:
     if flavour == "ardupilot":
         wanted = "GUID_OPTIONS set to 8 and verified" if not extra else "GUID_OPTIONS = 0: thrust means a climb rate"
         assert any(wanted in t for t in text), text
-        assert any(t.startswith("waiting for the autopilot to become armable") for t in text)
+        assert any(t.startswith("READY: waiting for the autopilot's pre-arm checks to pass") for t in text)
     assert max(summary["position_error"]["max"]) < 0.2
     assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
 
@@ -123,9 +123,17 @@ def test_that_a_refused_mode_or_arm_aborts_cleanly_and_says_why(mission_file: Ca
         summary = fly_connected(mission_file(), address, tmp_path / "run")
     # Assert
     assert summary["outcome"] == "REJECTED"
-    last = events(summary)[-2]
-    assert last.startswith(refused), last
-    assert ("TEMPORARILY_REJECTED" if flavour == "px4" else "FAILED") in last
+    text = events(summary)
+    last = text[-2]
+    if flavour == "px4":
+        # PX4 answers TEMPORARILY_REJECTED: asked again, with a countdown, until the phase's limit.
+        phase = "ARM" if "ARM" in refused else "OFFBOARD"
+        assert sum(t.startswith(f"{phase}: waiting for the autopilot to accept") for t in text) >= 10, text
+        assert last.startswith(f"{phase.lower()} timed out: waited 60 s"), last
+        assert f"last answer: {refused}" in last and "TEMPORARILY_REJECTED" in last, last
+    else:
+        assert last.startswith(refused), last
+        assert "FAILED" in last
     assert reason in last  # the vehicle's STATUSTEXT, quoted
     assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["outcome"] == "REJECTED"
@@ -137,9 +145,9 @@ def test_that_an_autopilot_that_never_becomes_armable_times_out_with_a_countdown
         summary = fly(load_mission(mission_file()), RunOptions(connect=address, lockstep=True, speed=None, run_dir=tmp_path / "r"))
     assert summary["outcome"] == "PREFLIGHT_FAILED"
     text = events(summary)
-    countdown = [t for t in text if t.startswith("waiting for the autopilot to become armable")]
+    countdown = [t for t in text if t.startswith("READY: waiting for the autopilot's pre-arm checks to pass")]
     assert len(countdown) >= 10  # every 5 s of the 60 s
-    assert any("did not become armable within 60 s" in t for t in text)
+    assert any("waited 60 s for the autopilot's pre-arm checks to pass" in t for t in text), text
 
 
 @pytest.mark.slow
