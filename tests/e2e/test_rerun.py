@@ -1,9 +1,15 @@
 """End-to-end: a lockstep flight recorded with ``--rerun-save``, read back with Rerun's own reader.
 
 The flight goes through the CLI (``flight fly ... --speed max --rerun-save``)
-against the emulator process over loopback UDP; the recording goes to a file,
-never to a socket.  The replay (``flight report RUN_DIR --rerun-save``) must
-give the same data as the live recording.
+against the emulator process over loopback UDP; the recording goes to a file.
+The replay (``flight report RUN_DIR --rerun-save``) must give the same data as
+the live recording, and both files carry the documented layout (their
+blueprint store, read back here as the viewer reads it).
+
+One test streams a flight into a real viewer (``rerun --headless``, the binary
+of the installed rerun-sdk) and asks it, through its control API, what it
+shows; it is skipped where the viewer cannot start (no graphics adapter: it
+needs a GPU or a software Vulkan such as Mesa's lavapipe).
 """
 
 from __future__ import annotations
@@ -12,13 +18,19 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import time
+import uuid
+
 import numpy as np
 import pytest
+import rerun as rr
+import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
 from flight.cli import main
+from flight.errors import ConfigError
 from flight.offboard import SAMPLE_COLUMNS
-from flight.viewer import TIMELINE
+from flight.viewer import TIMELINE, ViewerProcess
 
 TEMPORAL = [f"/{kind}/{axis}" for kind in ("position", "velocity") for axis in "xyz"] + [
     "/position_error", "/command/thrust_n", "/command/thrust_norm", "/command/attitude_rad",
@@ -38,6 +50,79 @@ SHORT_WINDOW_MISSION: dict[str, Any] = {
     "hold_s": 0.5,
     "emulator": {"mocap": {"rate_hz": 200.0}},
 }
+
+
+
+def _series(name: str, origin: str) -> tuple[Any, ...]:
+    return ("TimeSeries", name, origin)
+
+
+# The layout the README documents (docs/rerun-viewer.png): the 3-D scene over the events and
+# link tabs on the left (2/5 of the width), the plots on the right: (kind, shares, children) for
+# a container, (class, name, origin) for a view.
+FLIGHT_LAYOUT = ("Horizontal", [2.0, 3.0], [
+    ("Vertical", [3.0, 1.0], [
+        ("3D", "scene", "world"),
+        ("Tabs", None, [("TextLog", "events", "events"), _series("pose rate (Hz)", "link/pose_rate_hz"),
+                        _series("pose age (s)", "link/pose_age_s"), _series("flags", "link/flags")]),
+    ]),
+    ("Vertical", None, [
+        ("Horizontal", None, [_series(f"{a} position (m)", f"position/{a}") for a in "xyz"]),
+        ("Horizontal", None, [_series(f"{a} velocity (m/s)", f"velocity/{a}") for a in "xyz"]),
+        ("Horizontal", None, [_series("position error (m)", "position_error"), _series("thrust (N)", "command/thrust_n"),
+                              _series("thrust (normalized)", "command/thrust_norm"),
+                              _series("attitude (rad)", "command/attitude_rad")]),
+    ]),
+])
+PANELS = {"/blueprint_panel": "Collapsed", "/selection_panel": "Collapsed", "/time_panel": "Collapsed"}
+
+
+def _layout(blueprint: dict[str, dict[str, dict[str, Any]]]) -> tuple[Any, ...]:
+    """The container tree of a blueprint as the viewer reports it (``rerun.Viewer.get_blueprint``).
+
+    Equal shares count as no shares: the viewer fills in ``[1.0, 1.0, ...]`` where the blueprint gave none.
+    """
+    def node(path: str) -> tuple[Any, ...]:
+        if path.startswith("/view/"):
+            view = blueprint[path]["ViewBlueprint"]
+            return (view["class_identifier"], view["display_name"], view["space_origin"])
+        box = blueprint[path]["ContainerBlueprint"]
+        shares = box.get("col_shares") or box.get("row_shares")
+        if shares is not None and len(set(shares)) == 1:
+            shares = None
+        return (box["container_kind"], shares, [node(child) for child in box["contents"]])
+
+    return node(f"/container/{blueprint['/viewport']['ViewportBlueprint']['root_container']}")
+
+
+def _file_blueprint(path: Path) -> dict[str, dict[str, dict[str, Any]]]:
+    """The blueprint store of an ``.rrd`` file, in the shape ``rerun.Viewer.get_blueprint`` gives."""
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    for chunk in reader.stream(store=store):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" not in name:
+                continue
+            archetype, field = name.split(":", 1)
+            value = batch.column(name).to_pylist()[-1]  # the component batch of the last row
+            if field not in ("col_shares", "row_shares", "contents", "ranges"):
+                (value,) = value
+            if field == "container_kind":
+                value = rrb.components.ContainerKind(value).name
+            elif field == "state":
+                value = rrb.components.PanelState(value).name
+            elif field == "contents":
+                value = [f"/{child}" for child in value]
+            elif field == "root_container":
+                value = str(uuid.UUID(bytes=bytes(value)))
+            out.setdefault(str(chunk.entity_path), {}).setdefault(archetype, {})[field] = value
+    return out
+
+
+def _panels(blueprint: dict[str, dict[str, dict[str, Any]]]) -> dict[str, str]:
+    return {path: next(iter(blueprint[path].values()))["state"] for path in PANELS}
 
 
 def _entities(path: Path) -> dict[str, dict[str, Any]]:
@@ -63,7 +148,7 @@ def _entities(path: Path) -> dict[str, dict[str, Any]]:
 
 
 @pytest.mark.slow
-def test_that_a_lockstep_flight_records_every_row_and_its_replay_matches(
+def test_that_a_lockstep_flight_records_every_row_on_the_flight_layout_and_its_replay_matches(
         tmp_path: Path, write_mission: Callable[[dict[str, Any], str], Path]) -> None:
     # Fixture
     mission = write_mission(SHORT_WINDOW_MISSION, "rerun_window")
@@ -83,6 +168,12 @@ def test_that_a_lockstep_flight_records_every_row_and_its_replay_matches(
         assert recorded[entity]["static"], entity
     times = np.array(recorded["/position/x"]["columns"]["time"]) * 1e-9
     np.testing.assert_allclose(times, samples[:, 0], atol=1e-6)
+
+    for path in (live, replay):
+        blueprint = _file_blueprint(path)
+        assert _layout(blueprint) == FLIGHT_LAYOUT, path.name
+        assert _panels(blueprint) == PANELS, path.name
+        assert blueprint["/time_panel"]["TimePanelBlueprint"]["timeline"] == TIMELINE, path.name
 
     replayed = _entities(replay)
     assert replayed.keys() == recorded.keys()
@@ -114,3 +205,37 @@ def test_that_flight_plan_records_the_world_path_waypoints_and_trajectory(tmp_pa
         assert recorded[entity]["static"], entity
     assert "/world/vehicle/body" not in recorded  # no flight, no vehicle
     assert not any(entry["rows"] for entry in recorded.values())
+
+
+@pytest.mark.slow
+def test_that_a_live_viewer_opens_on_the_layout_and_follows_the_newest_tick(
+        tmp_path: Path, write_mission: Callable[[dict[str, Any], str], Path]) -> None:
+    # Fixture: a headless viewer from the installed wheel, on a free loopback port
+    mission = write_mission(SHORT_WINDOW_MISSION, "rerun_window")
+    run_dir = tmp_path / "run"
+    try:
+        viewer = ViewerProcess.start(extra_args=["--headless", "--hide-welcome-screen"])
+    except ConfigError as exc:
+        pytest.skip(f"no viewer here: {exc}")
+    try:
+        # Test
+        status = main(["fly", str(mission), "--speed", "max", "--run-dir", str(run_dir),
+                       "--rerun-connect", viewer.url])
+        # Assert
+        assert status == 0
+        last_tick_ns = round(float(np.loadtxt(run_dir / "samples.csv", delimiter=",", skiprows=1)[-1, 0]) * 1e9)
+        control = rr.Viewer.connect(viewer.url)
+        deadline = time.monotonic() + 10.0
+        while True:  # the viewer ingests on its own thread: ask until it has caught up
+            state = control.get_state()
+            flights = [r for r in state.recordings if r.store_id.startswith("Recording:flight-stack:")]
+            if flights and flights[0].current_time is not None and flights[0].current_time >= last_tick_ns - 10_000_000:
+                break
+            assert time.monotonic() < deadline, f"the viewer did not follow to the last tick: {flights}"
+        (flight,) = flights
+        assert flight.current_timeline == TIMELINE
+        blueprint = control.get_blueprint(store_id=flight.store_id).blueprint
+        assert _layout(blueprint) == FLIGHT_LAYOUT
+        assert _panels(blueprint) == PANELS
+    finally:
+        viewer.terminate()

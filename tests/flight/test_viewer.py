@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import socket
+import threading
 import uuid
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from flight.viewer import (
     body_quaternions_xyzw,
     close_recording,
     flight_blueprint,
+    follow_newest,
     open_recording,
     plan_blueprint,
     targets_from_args,
@@ -192,6 +194,92 @@ def test_that_the_blueprints_build() -> None:
     for blueprint in (flight_blueprint(), plan_blueprint()):
         rec = rr.RecordingStream("blueprint-test", recording_id=uuid.uuid4())
         rec.send_blueprint(blueprint)
+
+
+def test_that_a_recording_file_carries_the_layout_with_the_time_panel_on_vehicle_time(tmp_path: Path) -> None:
+    # Fixture
+    path = tmp_path / "layout.rrd"
+    # Test
+    close_recording(_recording(path))
+    # Assert: the blueprint travels in the file; since Rerun 0.46 it holds no play state
+    reader = RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    panels = {}
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        panels[str(chunk.entity_path)] = {n: batch.column(n).to_pylist()[0] for n in batch.schema.names if ":" in n}
+    assert panels["/time_panel"]["TimePanelBlueprint:timeline"] == [TIMELINE]
+    assert not any("play_state" in name for name in panels["/time_panel"])
+    assert panels["/viewport"]["ViewportBlueprint:auto_views"] == [False]
+
+
+class _FakeViewer:
+    """Stands in for ``rerun.Viewer``: records ``set_time`` calls, raises ``error``, or waits for ``answer``."""
+
+    def __init__(self, calls: list[tuple[object, ...]], url: str, error: Exception | None = None,
+                 answer: threading.Event | None = None) -> None:
+        self._calls, self._url, self._error, self._answer = calls, url, error, answer
+
+    def set_time(self, timeline: str, *, play_state: str, recording: str) -> None:
+        if self._answer is not None:
+            self._answer.wait()
+        if self._error is not None:
+            raise self._error
+        self._calls.append((self._url, timeline, play_state, recording))
+
+
+def test_that_every_live_viewer_is_told_to_follow_the_newest_tick_of_this_recording(tmp_path: Path) -> None:
+    # Fixture
+    calls: list[tuple[object, ...]] = []
+    rec = _recording(tmp_path / "follow.rrd")
+    urls = ["rerun+http://127.0.0.1:1/proxy", "rerun+http://127.0.0.1:2/proxy"]
+    # Test
+    ok = follow_newest(rec, urls, connect_viewer=lambda url: _FakeViewer(calls, url))
+    close_recording(rec)
+    # Assert
+    store_id = f"Recording:flight-stack:{rec.get_recording_id()}"
+    assert ok
+    assert calls == [(url, TIMELINE, "following", store_id) for url in urls]
+
+
+def test_that_a_viewer_refusing_the_play_state_is_logged_and_does_not_stop_the_flight(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # Fixture
+    rec = _recording(tmp_path / "refused.rrd")
+    refusal = ConnectionError("unknown service rerun.viewer_control (Unimplemented)")
+    # Test
+    ok = follow_newest(rec, ["rerun+http://127.0.0.1:1/proxy"],
+                       connect_viewer=lambda url: _FakeViewer([], url, refusal))
+    close_recording(rec)
+    # Assert
+    assert not ok
+    assert "did not take the play state 'following'" in caplog.text and "Unimplemented" in caplog.text
+
+
+def test_that_a_viewer_that_never_answers_does_not_hold_up_the_flight(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    # Fixture: a listener that accepts and never answers (the call would block indefinitely)
+    rec = _recording(tmp_path / "silent.rrd")
+    answer = threading.Event()
+    # Test
+    ok = follow_newest(rec, ["rerun+http://127.0.0.1:1/proxy"], answer_timeout_s=0.0,
+                       connect_viewer=lambda url: _FakeViewer([], url, answer=answer))
+    answer.set()
+    close_recording(rec)
+    # Assert
+    assert not ok
+    assert "no answer within 0 s" in caplog.text
+
+
+def test_that_a_recording_to_a_file_only_asks_no_viewer_anything(tmp_path: Path) -> None:
+    # Fixture
+    calls: list[tuple[object, ...]] = []
+    # Test
+    rec = open_recording("file only", RerunTargets(save_path=tmp_path / "f.rrd"), flight_blueprint(),
+                         connect_viewer=lambda url: _FakeViewer(calls, url))
+    close_recording(rec)
+    # Assert
+    assert calls == []
 
 
 def test_that_the_spawned_viewer_runs_with_analytics_off_and_is_the_binary_itself() -> None:
