@@ -99,6 +99,7 @@ log = logging.getLogger(__name__)
 _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
                   MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
+_LIFTOFF_LEAD_M = 0.05  # before lift-off, the reference climbs at most this far above the vehicle
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
 _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
@@ -141,6 +142,7 @@ class Outcome(enum.Enum):
     GEOFENCE = "geofence breach: landed from where the vehicle was and disarmed"
     DRY_RUN = "dry run: every check passed; nothing armed"
     NOT_DISARMED = "landed, but the vehicle refused to disarm: disarm it by hand"
+    NO_LIFTOFF = "the vehicle never left the floor: landed and disarmed"
 
     @property
     def completed(self) -> bool:
@@ -187,12 +189,14 @@ class FlightConfig:
     status_rate_hz: float = 2.0
     land_timeout_s: float = 10.0
     setup_timeout_s: float = 30.0
-    max_floor_offset_m: float = 0.5
+    max_floor_offset_m: float = 1.0
     preflight_window_s: float = 0.5
-    settled_spread_m: float = 0.05
+    settled_window_s: float = 1.0
+    settled_spread_m: float = 0.03
     autopilot_pose_timeout_s: float = 90.0
     disarm_timeout_s: float = 30.0
     failsafe_land_timeout_s: float = 120.0
+    liftoff_timeout_s: float = 10.0
     rejected_retry_s: float = 1.0
     countdown_after_s: float = 2.0
     countdown_every_s: float = 5.0
@@ -394,6 +398,9 @@ class OffboardFlight:
         self._retry_at_s = math.inf  # a TEMPORARILY_REJECTED mode or arm is asked again then
         self._disarm_backoff_s = 0.5
         self._last_refusal = ""
+        self._airborne = False
+        self._liftoff_wait_s = 0.0
+        self._last_control_s: float | None = None
         self._forward_next_s = -math.inf
         self._forward_period_s = 1.0 / config.forward_rate_hz
         self._climb_rate = False
@@ -766,13 +773,18 @@ class OffboardFlight:
             self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {why}")
         elif done:
             self._vehicle = setup.vehicle  # with the hover thrust the autopilot reported
-            self._stats = PoseStreamStats(self._config.preflight_window_s)
+            self._stats = PoseStreamStats(self._pose_window_s())
             self._enter(Phase.PREFLIGHT)
+
+    def _pose_window_s(self) -> float:
+        """How long the preflight watches the poses: longer for an autopilot's estimate, which must be still."""
+        cfg = self._config
+        return cfg.settled_window_s if self._from_autopilot else cfg.preflight_window_s
 
     def _pose_wait_words(self) -> str:
         stats = self._stats
         if self._from_autopilot:
-            settle = (f", still within {self._config.settled_spread_m * 100:g} cm for {self._config.preflight_window_s:g} s"
+            settle = (f", still within {self._config.settled_spread_m * 100:g} cm for {self._config.settled_window_s:g} s"
                       f" (moved {stats.spread_m * 100:.1f} cm)" if stats.count else "")
             return f"a fresh pose stream from the autopilot's estimate (LOCAL_POSITION_NED){settle}; {stats.count} poses so far"
         return f"a fresh pose stream from the {self._safety.pose_source} ({stats.count} poses so far)"
@@ -788,7 +800,7 @@ class OffboardFlight:
     def _preflight(self, now: float) -> None:
         cfg = self._config
         stats = self._stats
-        if (self._poses < cfg.preflight_poses or stats.span_s < cfg.preflight_window_s
+        if (self._poses < cfg.preflight_poses or stats.span_s < 0.95 * stats.window_s
                 or self._estimator.estimate(now).age_s >= cfg.pose_timeout_s):
             return
         if self._from_autopilot and stats.spread_m > cfg.settled_spread_m:
@@ -809,7 +821,7 @@ class OffboardFlight:
             if self._climb_rate:
                 self._estimator.configure(_NO_INPUT_TUNING)
             self._poses = 0
-            self._stats = PoseStreamStats(cfg.preflight_window_s)
+            self._stats = PoseStreamStats(self._pose_window_s())
             return
         state = self._estimator.estimate(now)
         self._floor_z_m = state.position_m[2]
@@ -1042,9 +1054,10 @@ class OffboardFlight:
 
     def _start_landing(self, reference: Setpoint) -> None:
         x, y, z = reference.position_m
-        duration = max(z / self._config.land_speed_m_s, 1.0)
+        duration = max((z - self._floor_z_m) / self._config.land_speed_m_s, 1.0)
         # Aim 5 cm below the floor so the vehicle settles with reduced thrust.
-        self._landing = quintic(np.array([[x, y, z], [x, y, -0.05]]), [duration], yaw_rad=reference.yaw_rad)
+        floor = self._floor_z_m
+        self._landing = quintic(np.array([[x, y, z], [x, y, floor - 0.05]]), [duration], yaw_rad=reference.yaw_rad)
         self._landed_since = None
         self._enter(Phase.LAND)
 
@@ -1087,6 +1100,10 @@ class OffboardFlight:
                 here = self._reference(now)
                 self._start_landing(dataclasses.replace(here, position_m=(p[0], p[1], max(p[2], 0.0))))
                 phase = self.phase
+        if phase is Phase.TAKEOFF or phase is Phase.TRACK:
+            self._wait_for_liftoff(now, state)
+            if self.phase is not phase:
+                phase = self.phase
         coasting = state.age_s > 1.5 * self._pose_period
         if coasting != self._coasting:
             self._coasting = coasting
@@ -1108,6 +1125,41 @@ class OffboardFlight:
             self._input_acceleration = self._expected_acceleration(command.thrust_n, state)
         flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
+
+    def _wait_for_liftoff(self, now: float, state: EstimatedState) -> None:
+        """Until the vehicle leaves the floor, the reference waits for it.
+
+        An autopilot spools its motors up after arming (ArduCopter's
+        MOT_SPOOL_TIME, its land detector): a reference that climbs away
+        meanwhile winds the loop up and the vehicle leaps when released.  So
+        while the vehicle still rests on the floor and the reference is more
+        than ``_LIFTOFF_LEAD_M`` above it, mission time stands still, and the
+        estimator is told nothing accelerates (the floor takes the thrust).
+        """
+        last, self._last_control_s = self._last_control_s, now
+        if self._airborne:
+            return
+        if state.position_m[2] > self._floor_z_m + _ON_FLOOR_M:
+            self._airborne = True
+            if self._liftoff_wait_s > 0.0:
+                self._event(f"lifted off after waiting {self._liftoff_wait_s:.2f} s for the motors")
+            return
+        reference = self._reference(now)
+        if reference.position_m[2] - state.position_m[2] <= _LIFTOFF_LEAD_M or last is None:
+            return
+        dt = now - last
+        if self._liftoff_wait_s == 0.0:
+            self._event("waiting for lift-off: the reference holds until the vehicle leaves the floor")
+        self._liftoff_wait_s += dt
+        if self.phase is Phase.TAKEOFF:
+            self._phase_start += dt
+        elif self._t0 is not None:
+            self._t0 += dt
+        if self._liftoff_wait_s > self._config.liftoff_timeout_s:
+            self._event(f"failsafe: no lift-off {self._config.liftoff_timeout_s:g} s after the climb began; "
+                        "landing and disarming")
+            self._outcome_after_landing = Outcome.NO_LIFTOFF
+            self._start_landing(dataclasses.replace(reference, position_m=state.position_m))
 
     def _failsafe_descent(self, now: float, state: EstimatedState) -> None:
         # Open loop, level, a little under hover thrust: a slow sink if the
@@ -1132,11 +1184,12 @@ class OffboardFlight:
     def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
         """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
 
-        On the floor (within 3 cm of the height it rested at in preflight) the
-        floor takes any net downward force, so nothing moves.  Nothing either
+        Before lift-off the floor takes the thrust (the motors may still be
+        spooling up), and on the floor (within 3 cm of the height it rested at
+        in preflight) any net downward force, so nothing moves.  Nothing either
         where thrust means a climb rate (ArduPilot's own loop flies it).
         """
-        if self._climb_rate:
+        if self._climb_rate or not self._airborne:
             return (0.0, 0.0, 0.0)
         w, x, y, z = state.attitude
         a = thrust_n / self._vehicle.mass_kg

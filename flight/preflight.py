@@ -57,9 +57,13 @@ class PoseStreamStats:
 
     @property
     def rate_hz(self) -> float | None:
-        """Poses per second over the window (None before two)."""
-        span = self.span_s
-        return (len(self.recent) - 1) / span if span > 0 else None
+        """The stream's rate over the window: one over the median interval (None before two poses).
+
+        The median, not the count, so that a short dropout in the window does not
+        read as a slow stream (dropouts have their own failsafe)."""
+        times = [p[0] for p in self.recent]
+        gaps = sorted(b - a for a, b in zip(times, times[1:]) if b > a)
+        return 1.0 / gaps[len(gaps) // 2] if gaps else None
 
     @property
     def spread_m(self) -> float:

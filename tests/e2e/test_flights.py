@@ -253,3 +253,24 @@ def test_that_a_mission_flown_in_another_process_gives_the_same_samples(fly_lock
     # Assert
     assert result.returncode == 0, result.stderr
     assert (here / "samples.csv").read_bytes() == (there / "samples.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_that_a_vehicle_that_cannot_lift_off_is_landed_and_disarmed(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
+    # Fixture: the profile believes 0.2 kg; the vehicle weighs 2.5 kg, beyond its 4.9 N of thrust
+    path = write_mission({
+        "route": {"waypoints": [[0, 0, 1.0], [0.5, 0, 1.0]]},
+        "trajectory": {"segment_time_s": 2.0},
+        "emulator": {"true_mass_kg": 2.5},
+    })
+    # Test
+    summary, run_dir = fly_lockstep(path)
+    # Assert: the reference waited on the floor instead of climbing away, then gave up cleanly
+    assert summary["outcome"] == "NO_LIFTOFF", summary["events"]
+    events = [e["event"] for e in summary["events"]]
+    assert "waiting for lift-off: the reference holds until the vehicle leaves the floor" in events
+    assert any(e.startswith("failsafe: no lift-off 10 s after the climb began") for e in events)
+    assert events.index("landed") < events.index("disarmed")
+    samples = _samples(run_dir)
+    airborne_phases = np.isin(samples[:, _col("phase")], (5, 6))
+    assert np.max(samples[airborne_phases, _col("z_des_m")] - samples[airborne_phases, _col("z_m")]) < 0.1
