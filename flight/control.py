@@ -105,25 +105,34 @@ class PDController:
         Upper thrust clamp, N.
     max_tilt_rad:
         Roll and pitch are each clamped to ``[-max_tilt_rad, max_tilt_rad]``.
+    bias_compensation:
+        Subtract the estimator's learned acceleration bias
+        (:attr:`EstimatedState.bias_m_s2`) from ``a_c``: a disturbance observer
+        that cancels what the thrust model misses (the hover thrust an
+        autopilot reports wrongly, a payload, drag).  Off: the seed's law exactly.
     """
 
-    def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float) -> None:
+    def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
+                 bias_compensation: bool = False) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
         self.mass_kg = mass_kg
         self.max_thrust_n = max_thrust_n
         self.max_tilt_rad = max_tilt_rad
+        self.bias_compensation = bias_compensation
 
     def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
-        """Eq. (2): commanded acceleration ``a_c`` in the ENU world, m/s^2."""
+        """Eq. (2): commanded acceleration ``a_c`` in the ENU world, m/s^2 (less the learned bias
+        with ``bias_compensation``)."""
         kp, kd = self.gains.kp, self.gains.kd
         x, v = state.position_m, state.velocity_m_s
         xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
+        b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
         return (
-            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]),
-            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]),
-            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]),
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) - b[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) - b[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) - b[2],
         )
 
     def update(self, state: EstimatedState, reference: Setpoint) -> AttitudeCommand:
@@ -171,13 +180,15 @@ class GeometricController:
 
     Tilt is limited by shrinking the horizontal part of ``f``, keeping the
     vertical part (altitude has priority over position, as in PX4).
+    ``bias_compensation`` works as in :class:`PDController`.
     """
 
     def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
-                 integral: IntegralGains | None = None) -> None:
+                 integral: IntegralGains | None = None, bias_compensation: bool = False) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
+        self.bias_compensation = bias_compensation
         self.integral_gains = integral or IntegralGains()
         self.mass_kg = mass_kg
         self.max_thrust_n = max_thrust_n
@@ -203,10 +214,11 @@ class GeometricController:
         x, v = state.position_m, state.velocity_m_s
         xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
         ia = self.integral_m_s2
+        b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
         return (
-            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) + ia[0],
-            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) + ia[1],
-            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) + ia[2],
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) + ia[0] - b[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) + ia[1] - b[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) + ia[2] - b[2],
         )
 
     def _advance_integral(self, state: EstimatedState, reference: Setpoint) -> None:

@@ -67,6 +67,10 @@ class EstimatedState:
         ENU heading of the last pose (counter-clockwise from east).
     age_s:
         Time since the last pose was received (0 right after one), s.
+    bias_m_s2:
+        The acceleration the filter has learned its input misses (ENU, m/s^2):
+        what the thrust model gets wrong (mass, thrust curve, hover thrust),
+        drag, steady wind.
     """
 
     time_s: float
@@ -75,6 +79,7 @@ class EstimatedState:
     attitude: Quaternion
     yaw_rad: float
     age_s: float
+    bias_m_s2: Vector3 = (0.0, 0.0, 0.0)
 
 
 class _Filter:
@@ -243,6 +248,7 @@ class PoseEstimator:
             attitude=self._attitude,
             yaw_rad=self._yaw_rad,
             age_s=age,
+            bias_m_s2=(f.bx, f.by, f.bz),
         )
 
     @property

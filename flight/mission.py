@@ -9,11 +9,13 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
     name: trajectory1             # default: the file name
     description: ...              # free text
     vehicle: nano                 # bundled profile name, or a profile YAML path
-    controller:
+    controller:                   # or controller: vehicle, the one tuned in the vehicle profile
       kind: pd                    # pd: the seed's law, eqs. (2), (3), (7); geometric: exact
                                   # thrust vector + attitude, with integral action
       gains: seed_hardware        # seed_hardware | seed_simulation | {kp: [..], kd: [..]}
       integral: {ki: [0, 0, 4], limit_m_s2: 2.0}   # geometric only
+      bias_compensation: false    # true: cancel the acceleration bias the estimator learns
+                                  # (hover thrust, mass, drag); false: the seed's law exactly
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
@@ -69,6 +71,7 @@ __all__ = [
     "TrajectorySpec",
     "load_mission",
     "mission_from_mapping",
+    "vehicle_controller",
 ]
 
 TRAJECTORY_KINDS = ("quintic", "cubic", "minsnap")
@@ -86,6 +89,7 @@ class ControllerSpec:
     kind: str
     gains: Gains
     integral: IntegralGains = field(default_factory=IntegralGains)
+    bias_compensation: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,10 +174,14 @@ class Mission:
     raw: Mapping[str, Any]
 
     def with_vehicle(self, vehicle: VehicleProfile, ref: str) -> Mission:
-        """The same mission flown on another airframe (``--vehicle``)."""
+        """The same mission flown on another airframe (``--vehicle``), with its
+        controller where the mission says ``controller: vehicle``."""
         import dataclasses
 
-        return dataclasses.replace(self, vehicle=vehicle, vehicle_ref=ref)
+        controller = self.controller
+        if self.raw.get("controller") == "vehicle":
+            controller = vehicle_controller(vehicle, ref)
+        return dataclasses.replace(self, vehicle=vehicle, vehicle_ref=ref, controller=controller)
 
 
 class _Reader:
@@ -277,7 +285,10 @@ def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: Vehicl
             vehicle = load_vehicle(vehicle_ref, relative_to=path.parent)
         except ConfigError as exc:
             raise ConfigError(src, "vehicle", exc.problem + f" ({exc.source})", exc.fix) from exc
-    controller = _controller(src, top.mapping("controller"))
+    if data.get("controller") == "vehicle":
+        controller = vehicle_controller(vehicle, vehicle_ref)
+    else:
+        controller = _controller(src, top.mapping("controller"))
     route = _route(src, top.mapping("route"), path.parent)
     filt = _filter(src, top.mapping("filter"))
     trajectory = _trajectory(src, top.mapping("trajectory"), route)
@@ -325,8 +336,19 @@ def check_flight_volume(mission: Mission, source: str | None = None) -> None:
             )
 
 
+def vehicle_controller(vehicle: VehicleProfile, ref: str) -> ControllerSpec:
+    """The controller tuned for ``vehicle`` (its profile's ``controller``), else the seed's hardware PD."""
+    if vehicle.controller is None:
+        return ControllerSpec("pd", SEED_HARDWARE_GAINS)
+    return _controller(f"vehicle profile {ref}", vehicle.controller)
+
+
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
-    r = _Reader(src, data, "controller.", {"kind", "gains", "integral"})
+    r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation"})
+    bias = data.get("bias_compensation", False)
+    if not isinstance(bias, bool):
+        raise ConfigError(src, "controller.bias_compensation", f"expected true or false, got {bias!r}",
+                          "write bias_compensation: true (cancel what the estimator learns the thrust model misses)")
     kind = r.text("kind", "pd", ("pd", "geometric"))
     integral = _integral(src, r.mapping("integral")) if r.has("integral") else IntegralGains()
     if r.has("integral") and kind != "geometric":
@@ -336,7 +358,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw], integral)
+        return ControllerSpec(kind, presets[gains_raw], integral, bias)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -348,7 +370,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral)  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias)  # type: ignore[arg-type]
 
 
 def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:

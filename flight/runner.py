@@ -255,8 +255,8 @@ def _controller(mission: Mission) -> PDController | GeometricController:
     spec = mission.controller
     limits = {"mass_kg": v.mass_kg, "max_thrust_n": v.max_thrust_n, "max_tilt_rad": math.radians(v.limits.max_tilt_deg)}
     if spec.kind == "geometric":
-        return GeometricController(spec.gains, integral=spec.integral, **limits)
-    return PDController(spec.gains, **limits)
+        return GeometricController(spec.gains, integral=spec.integral, bias_compensation=spec.bias_compensation, **limits)
+    return PDController(spec.gains, bias_compensation=spec.bias_compensation, **limits)
 
 
 def fly(

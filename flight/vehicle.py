@@ -86,6 +86,11 @@ class VehicleProfile:
         Planning limits.
     flight_volume_m:
         Allowed box ``[xmin, xmax, ymin, ymax, zmin, zmax]`` in the ENU world, m.
+    controller:
+        The position controller tuned for this airframe, in a mission's
+        ``controller`` form (``kind``, ``gains``, ``integral``); a mission with
+        ``controller: vehicle`` (the seed missions) flies it.  ``None``: the
+        seed's hardware gains.  Validated where a mission resolves it.
     """
 
     name: str
@@ -100,6 +105,7 @@ class VehicleProfile:
     attitude_time_constant_s: float
     limits: VehicleLimits
     flight_volume_m: tuple[float, float, float, float, float, float]
+    controller: Mapping[str, Any] | None = dataclasses.field(default=None, compare=False, hash=False)
 
     def thrust_n(self, normalized: float) -> float:
         """Total thrust in newtons produced by a normalized command ``u`` in [0, 1]."""
@@ -208,12 +214,21 @@ def _vector(source: str, field: str, value: Any, length: int, *, positive: bool 
     return tuple(_number(source, f"{field}[{i}]", v, positive=positive, allow_zero=allow_zero) for i, v in enumerate(value))
 
 
+def _controller_mapping(source: str, value: Any) -> Mapping[str, Any] | None:
+    if value is None:
+        return None
+    if not isinstance(value, Mapping):
+        raise ConfigError(source, "controller", f"expected a mapping, got {value!r}",
+                          "write controller: {kind: pd, gains: {kp: [x, y, z], kd: [x, y, z]}}")
+    return dict(value)
+
+
 def vehicle_from_mapping(data: Mapping[str, Any], source: str) -> VehicleProfile:
     """Build a profile from an already-parsed mapping; ``source`` names it in errors."""
     unknown = sorted(set(data) - _FIELDS)
     if unknown:
         raise ConfigError(source, unknown[0], "unknown field", f"remove it; known fields are {', '.join(sorted(_FIELDS))}")
-    missing = sorted(_FIELDS - set(data) - {"limits", "name"})
+    missing = sorted(_FIELDS - set(data) - {"limits", "name", "controller"})
     if missing:
         raise ConfigError(source, missing[0], "missing field", "add it (see flight/vehicles/nano.yaml)")
     limits_raw = data.get("limits", {}) or {}
@@ -246,6 +261,7 @@ def vehicle_from_mapping(data: Mapping[str, Any], source: str) -> VehicleProfile
         attitude_time_constant_s=_number(source, "attitude_time_constant_s", data["attitude_time_constant_s"]),
         limits=limits,
         flight_volume_m=volume,  # type: ignore[arg-type]
+        controller=_controller_mapping(source, data.get("controller")),
     )
     if profile.thrust_model_factor > 1:
         raise ConfigError(source, "thrust_model_factor", f"must be in [0, 1], got {profile.thrust_model_factor}", "use PX4's THR_MDL_FAC, e.g. 0.3")

@@ -3,7 +3,7 @@
 name: forest_astar
 description: Weave through a forest of pillars.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   world: worlds/forest.yaml
   start: [-2.6, -0.2, 1.2]

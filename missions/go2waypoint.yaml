@@ -2,7 +2,7 @@
 name: go2waypoint
 description: Straight line from the current hover point to one waypoint, one quintic (seed Fig. 2).
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [0.0, 0.0, 1.0]

@@ -2,9 +2,7 @@
 name: hover
 description: Take off from the floor and hover at 1.9 m (seed Fig. 1, Table I row "Hover").
 vehicle: nano
-controller:
-  kind: pd
-  gains: seed_hardware
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [0.0, 0.0, 0.0]

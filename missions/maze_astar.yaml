@@ -3,7 +3,7 @@
 name: maze_astar
 description: Three full-height walls force an S-shaped route through the lab.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   world: worlds/maze.yaml
   start: [-2.4, -2.4, 1.0]

@@ -3,7 +3,7 @@
 name: over_under_astar
 description: Over the first barrier, under the second.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   world: worlds/over_under.yaml
   start: [-2.5, 0.0, 1.2]

@@ -3,7 +3,7 @@
 name: trajectory1
 description: Two straight quintic segments of 3 s (to the line's start, then to its end).
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [0.0, 0.0, 1.0]

@@ -4,7 +4,7 @@
 name: trajectory2
 description: Sharp-cornered path, quintic through every corner, with the seed's two mocap losses.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [0.0, 0.0, 1.0]

@@ -6,7 +6,7 @@
 name: trajectory3_helix_slow
 description: Helix, cubic spline, slow (41 s), seed Fig. 6.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [1.0, 0.0, 0.6]

@@ -4,7 +4,7 @@
 name: trajectory4_zigzag_quintic
 description: Zig-zag, quintic (Q), seed Fig. 8.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   waypoints:
     - [-2.0, -2.0, 1.0]

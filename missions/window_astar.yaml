@@ -3,7 +3,7 @@
 name: window_astar
 description: Pass a wall through its one window.
 vehicle: nano
-controller: {kind: pd, gains: seed_hardware}
+controller: vehicle     # nano: the seed's PD law with its hardware gains (Table III)
 route:
   world: worlds/window.yaml
   start: [-2.0, -1.5, 1.0]

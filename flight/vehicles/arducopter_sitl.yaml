@@ -25,3 +25,10 @@ limits:
   max_speed_m_s: 3.0
   thrust_margin: 0.8             # thrust-to-weight 1/0.39 = 2.56
 flight_volume_m: [-5.0, 5.0, -5.0, 5.0, 0.0, 5.0]
+controller:
+  # Tuned on this firmware (ArduCopter SITL, --speedup 10, its estimate as pose). The learned
+  # bias cancels what GUID_OPTIONS bit 3 thrust and MOT_THST_HOVER leave off (a 5 cm sag in hover
+  # with the seed's law) and the momentum drag.
+  kind: pd
+  gains: {kp: [6, 6, 8], kd: [4, 4, 5]}
+  bias_compensation: true

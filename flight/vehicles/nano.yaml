@@ -14,3 +14,6 @@ limits:
   max_speed_m_s: 3.0
   thrust_margin: 0.8         # plan to use at most 80 % of max thrust
 flight_volume_m: [-3.0, 3.0, -3.0, 3.0, 0.0, 3.0]
+controller:                  # the seed's PD law with its hardware gains (Table III, quadrotor row)
+  kind: pd
+  gains: seed_hardware

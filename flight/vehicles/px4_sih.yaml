@@ -19,3 +19,11 @@ limits:
   max_speed_m_s: 3.0
   thrust_margin: 0.8             # plan at most 16 N of 20 N (thrust-to-weight only 2.04)
 flight_volume_m: [-5.0, 5.0, -5.0, 5.0, 0.0, 5.0]
+controller:
+  # Tuned on this firmware (PX4 SITL SIH, --speed 5, its estimate as pose): PX4's angle loop
+  # (MC_ROLL_P 4, tau 0.25 s) leaves room for about half the seed's stiffness; kp 10 / kd 7
+  # oscillated with growing amplitude. The learned bias cancels MPC_THR_HOVER's 0.5 against
+  # SIH's true 0.4905 and SIH_KDV's 1 N per m/s of drag, which otherwise lag 5-7 cm on the helix.
+  kind: pd
+  gains: {kp: [6, 6, 8], kd: [4, 4, 5]}
+  bias_compensation: true

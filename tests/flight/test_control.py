@@ -351,3 +351,23 @@ def test_that_the_integral_builds_up_against_a_steady_error_and_is_clamped() -> 
     assert controller.integral_m_s2[2] == pytest.approx(2.0)
     controller.reset()
     assert controller.integral_m_s2 == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("kind", ["pd", "geometric"])
+def test_that_bias_compensation_cancels_the_learned_bias_and_is_off_by_default(kind: str) -> None:
+    # Fixture: a hovering vehicle whose estimator learned 0.5 m/s^2 up (it climbs on hover thrust) and drag
+    import dataclasses
+
+    biased = dataclasses.replace(state(), bias_m_s2=(-0.3, 0.2, 0.5))
+    limits = {"mass_kg": MASS, "max_thrust_n": 10.0, "max_tilt_rad": 1.2}
+    make = (lambda on: PDController(SEED_HARDWARE_GAINS, bias_compensation=on, **limits)) if kind == "pd" else (
+        lambda on: GeometricController(SEED_HARDWARE_GAINS, integral=IntegralGains(ki=(0.0, 0.0, 0.0)),
+                                       bias_compensation=on, **limits))
+    # Test
+    plain = make(False).commanded_acceleration(biased, setpoint())
+    compensated = make(True).commanded_acceleration(biased, setpoint())
+    thrust = make(True).update(biased, setpoint()).thrust_n
+    # Assert: the seed's law ignores the bias; compensation subtracts it, axis by axis
+    assert plain == pytest.approx((0.0, 0.0, 0.0))
+    assert compensated == pytest.approx((0.3, -0.2, -0.5))
+    assert thrust == pytest.approx(MASS * (G - 0.5))  # level: the vertical part is all the measured body z sees

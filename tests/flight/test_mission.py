@@ -479,3 +479,48 @@ def test_that_yaw_may_be_negative_but_must_be_finite(tmp_path: Path) -> None:
     # Assert
     assert yaw == -1.2 and math.isfinite(yaw)
     expect_error(bad, "trajectory.yaw_rad", "not finite")
+
+
+def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows_vehicle_overrides(tmp_path: Path) -> None:
+    # Fixture: a mission that names no gains of its own
+    from flight.mission import vehicle_controller
+    from flight.vehicle import load_vehicle
+
+    path = tmp_path / "m.yaml"
+    path.write_text("vehicle: nano\ncontroller: vehicle\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n", encoding="utf-8")
+    # Test
+    mission = load_mission(path)
+    on_px4 = mission.with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    # Assert: nano's profile holds the seed's law and hardware gains; px4_sih's its own tuning
+    assert mission.controller.kind == "pd" and mission.controller.gains == SEED_HARDWARE_GAINS
+    assert not mission.controller.bias_compensation
+    px4 = load_vehicle("px4_sih").controller
+    assert px4 is not None
+    assert on_px4.controller == vehicle_controller(load_vehicle("px4_sih"), "px4_sih")
+    assert on_px4.controller.gains.kp == tuple(float(k) for k in px4["gains"]["kp"])
+    assert on_px4.controller.bias_compensation is True
+
+
+def test_that_explicit_gains_stay_when_another_vehicle_is_flown(tmp_path: Path) -> None:
+    from flight.vehicle import load_vehicle
+
+    path = tmp_path / "m.yaml"
+    path.write_text("controller: {kind: pd, gains: seed_simulation}\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n",
+                    encoding="utf-8")
+    mission = load_mission(path).with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    assert mission.controller.gains == SEED_SIMULATION_GAINS
+
+
+def test_that_a_bad_controller_in_a_vehicle_profile_names_the_profile_and_the_field(tmp_path: Path) -> None:
+    # Fixture: a profile whose tuned controller has a typo
+    profile = yaml.safe_load((Path(__file__).resolve().parents[2] / "flight" / "vehicles" / "nano.yaml").read_text())
+    profile["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensaton": True}
+    vehicle_file = tmp_path / "quad.yaml"
+    vehicle_file.write_text(yaml.safe_dump(profile), encoding="utf-8")
+    path = tmp_path / "m.yaml"
+    path.write_text(f"vehicle: {vehicle_file}\ncontroller: vehicle\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n",
+                    encoding="utf-8")
+    # Test / Assert
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    assert "quad.yaml" in str(info.value) and "controller.bias_compensaton" in str(info.value)
