@@ -92,21 +92,31 @@ class UdpTransport:
         self.busy_poll_misses = 0
         self._timeout: object = None  # the timeout last applied to the socket; None: none yet
         self._keep_first_peer = False
+        self._serves_others = False
         self.dropped_foreign = 0
         self.last_sender: tuple[str, int] | None = None
 
     @classmethod
-    def listen(cls, host: str, port: int, *, keep_first_peer: bool = False) -> UdpTransport:
+    def listen(cls, host: str, port: int, *, keep_first_peer: bool = False, serve_others: bool = False) -> UdpTransport:
         """Bind ``host:port`` (port 0 picks a free one) and answer whoever speaks.
 
-        With ``keep_first_peer`` the first sender becomes the only peer and
-        datagrams from anyone else are dropped (an emulator serves one client).
+        With ``keep_first_peer`` the first sender becomes the peer :meth:`send`
+        sends to; datagrams from anyone else are dropped (counted in
+        ``dropped_foreign``), unless ``serve_others``: then they are returned
+        too, and the caller tells them apart by :attr:`last_sender` and answers
+        them with :meth:`send_to` (an emulator serving several peers at once).
         """
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind((host, port))
         transport = cls(sock, None, fixed_peer=False)
         transport._keep_first_peer = keep_first_peer
+        transport._serves_others = serve_others
         return transport
+
+    @property
+    def serves_others(self) -> bool:
+        """Whether datagrams from senders other than the peer are returned (see :meth:`listen`)."""
+        return self._serves_others
 
     @classmethod
     def connect(cls, host: str, port: int) -> UdpTransport:
@@ -140,6 +150,11 @@ class UdpTransport:
             self._peer = self.last_sender
             self._keep_first_peer = True
 
+    def set_peer(self, address: tuple[str, int]) -> None:
+        """Make ``address`` the peer from now on (as :meth:`lock_peer` does for the last sender)."""
+        self._peer = (address[0], address[1])
+        self._keep_first_peer = True
+
     def send(self, datagram: bytes) -> None:
         if self._peer is None:
             return
@@ -149,6 +164,18 @@ class UdpTransport:
             # A peer that went away (ICMP port unreachable) must not crash the
             # sender; the watchdogs upstream notice the silence.
             pass
+
+    def send_to(self, datagram: bytes, address: tuple[str, int]) -> bool:
+        """Send one datagram to ``address`` without ever waiting; False if it was not sent.
+
+        For peers other than :attr:`peer`: a full socket buffer drops the
+        datagram instead of blocking the caller, as an unreachable peer does.
+        """
+        try:
+            self._sock.sendto(datagram, _MSG_DONTWAIT, address)
+        except OSError:
+            return False
+        return True
 
     @property
     def busy_poll_s(self) -> float:
@@ -222,6 +249,8 @@ class UdpTransport:
             self._peer = sender
             return True
         if sender != self._peer:
+            if self._serves_others:
+                return True
             self.dropped_foreign += 1
             return False
         return True

@@ -52,7 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
             "Quadrotor emulator speaking MAVLink 2 over UDP with PX4 conventions: HEARTBEAT, "
             "arming and OFFBOARD over COMMAND_LONG, SET_ATTITUDE_TARGET (attitude + normalized thrust), "
             "a setpoint-loss failsafe, autopilot telemetry, and motion-capture poses (ATT_POS_MOCAP) "
-            "with noise, latency and dropouts. It serves the first MAVLink peer that talks to it."
+            "with noise, latency and dropouts. It serves several MAVLink peers at once, as PX4 SITL does: "
+            "telemetry to every peer that has spoken, commands from any (answered to it), the offboard "
+            "setpoint stream from the first peer that sends one."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -117,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--battery", type=int, default=95, metavar="PCT", help="battery charge reported in SYS_STATUS")
     parser.add_argument("--mocap-to", default=None, metavar="HOST:PORT",
                         help="send ATT_POS_MOCAP to this UDP address (a separate mocap system) instead of the vehicle link")
+    parser.add_argument("--gcs-to", default=None, metavar="HOST:PORT",
+                        help="a GCS link, as PX4 SITL's to 14550: telemetry at a ground station's rates sent to this "
+                             "UDP address from its own port from the start, commands taken from it "
+                             "(e.g. 127.0.0.1:14550 for QGroundControl or MAVProxy --master udpin:127.0.0.1:14550)")
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return parser
 
@@ -203,12 +209,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.mocap_to is not None:
             _, mhost, mport = parse_address(args.mocap_to, source="--mocap-to")
             mocap_transport = UdpTransport.connect(mhost, mport)
+        gcs_transport = None
+        if args.gcs_to is not None:
+            _, ghost, gport = parse_address(args.gcs_to, source="--gcs-to")
+            gcs_transport = UdpTransport.connect(ghost, gport)
     except (ConfigError, ValueError) as exc:
         print(f"sim-vehicle: error: {exc}", file=sys.stderr)
         return 2
     try:
         # With signing, the first correctly signed packet picks the peer (the server locks it).
-        transport = UdpTransport.listen(host, port, keep_first_peer=key is None)
+        transport = UdpTransport.listen(host, port, keep_first_peer=key is None, serve_others=True)
         transport.busy_poll_s = args.busy_poll
     except OSError as exc:
         print(f"sim-vehicle: error: cannot listen on {args.listen}: {exc.strerror or exc}", file=sys.stderr)
@@ -216,6 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     server = EmulatorServer(
         transport, config, lockstep=args.lockstep, speed=speed,
         lockstep_timeout_s=args.lockstep_timeout, duration_s=args.duration, mocap_transport=mocap_transport,
+        gcs_transport=gcs_transport,
     )
 
     def stop(signum: int, frame: FrameType | None) -> None:
@@ -227,18 +238,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
     bound_host, bound_port = transport.local_address
+    gcs = ""
+    if gcs_transport is not None:
+        gcs_host, gcs_port = gcs_transport.local_address
+        gcs = f", GCS link {gcs_host}:{gcs_port} -> {args.gcs_to}"
     print(f"sim-vehicle listening on {bound_host}:{bound_port} ({'lockstep' if args.lockstep else 'real time'}, "
           f"vehicle {vehicle.name}, {vehicle.mass_kg} kg, autopilot {args.autopilot}"
-          f"{', signed' if key else ''})", flush=True)
+          f"{', signed' if key else ''}{gcs})", flush=True)
     del mode
     try:
         stats = server.run()
     finally:
         transport.close()
+        if gcs_transport is not None:
+            gcs_transport.close()
     print(f"sim-vehicle stopped at t={server.sim.time_s:.3f} s: {stats.ticks} ticks, {stats.poses_sent} poses, "
           f"{stats.packets_received} packets in, {stats.bad_packets} bad, {stats.lockstep_timeouts} lockstep timeouts, "
           f"{stats.unsigned_rejected} unsigned rejected, {stats.bad_signatures} wrongly signed, "
-          f"{stats.vision_received} vision poses in", flush=True)
+          f"{stats.vision_received} vision poses in, {stats.peers} peers, {stats.ignored_setpoints} setpoints from "
+          f"other peers ignored, {stats.gcs_packets} GCS-link packets in", flush=True)
     ap, state = server.sim.autopilot, server.sim.state
     print(f"sim-vehicle final state: {'armed' if ap.armed else 'disarmed'}, "
           f"{'on the ground' if state.on_ground else 'in the air'}, z={state.position_m[2]:.3f} m, "

@@ -25,11 +25,29 @@ parameter protocol (PARAM_REQUEST_READ/LIST, PARAM_SET) serves the
 autopilot's parameters; SET_MODE (11) works like DO_SET_MODE; STATUSTEXT
 explains refusals; SYS_STATUS carries the PREARM_CHECK health bit.
 
+Several peers at once, as PX4 SITL serves them.  The vehicle port
+(``--listen``) is one link with one telemetry schedule: its first peer (with
+a signing key, the first whose packet is correctly signed) is the link's
+peer, and every other peer that speaks there (up to ``MAX_PEERS``) gets the
+same telemetry datagrams.  An optional GCS link (``gcs_transport``, PX4
+SITL's link to 14550) is a socket and a schedule of its own, at a ground
+station's rates (ArduPilot: nothing but HEARTBEAT until asked); rate
+requests change only the link they arrive on, as both autopilots keep rates
+per link.  Commands and parameter requests are taken from any peer and
+answered to that peer; STATUSTEXT goes to all.  SET_ATTITUDE_TARGET (the
+offboard stream) is taken from one peer only, the first that sends one;
+others' setpoints are counted (``ignored_setpoints``) and dropped.  In
+lockstep only the time peer's TIMESYNC reply ends a tick's wait: the first
+peer on the vehicle port to echo one (normally the link's first peer).
+Other peers never hold a tick: their datagrams are handled as they come,
+sends to them never wait (a full buffer drops the datagram), and the GCS
+socket is read without waiting once per tick.
+
 With a signing key every outgoing packet is signed and every unsigned or
-wrongly signed incoming packet is rejected and counted; the emulator then
-locks onto the first peer whose packet is correctly signed, so an unsigned
-stranger cannot take the one peer slot.  Scheduled link outages drop all
-traffic both ways (fault injection for link-loss tests).
+wrongly signed incoming packet is rejected and counted; a peer counts only
+once a packet of its is correctly signed, so an unsigned stranger cannot
+take the link's peer slot.  Scheduled link outages drop all traffic both
+ways on every link (fault injection for link-loss tests).
 """
 
 from __future__ import annotations
@@ -60,7 +78,7 @@ from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
 from sim_vehicle.mocap import MocapConfig, MocapModel, PoseSample
 
-__all__ = ["EmulatorConfig", "EmulatorServer", "EmulatorStats", "VehicleSim"]
+__all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorServer", "EmulatorStats", "VehicleSim"]
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +95,25 @@ _DATA_STREAMS = {0: ("SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSI
 # AUTOPILOT_VERSION capabilities: PARAM_FLOAT 2, COMMAND_INT 8, SET_ATTITUDE_TARGET 64, MAVLINK2 8192.
 _CAPABILITIES = 2 | 8 | 64 | 8192
 _NO_ATTITUDE = (0.0, 0.0, 0.0, 0.0)  # SET_ATTITUDE_TARGET with an all-zero quaternion (rates only)
+# Hot message ids of flight.wire's tuple fast path: the commands and TIMESYNC in, the mocap
+# pose, TIMESYNC and the default telemetry streams out.
+_HOT_IDS = (82, 111, 138, 31, 32, 245, 1, 0)
+
+_NOBODY = object()  # no offboard peer yet
+_GCS_DATAGRAMS_PER_TICK = 64
+
+MAX_PEERS = 8
+"""Peers served on the vehicle port at once; later ones are counted (``peers_refused``) and ignored."""
+
+GCS_RATES_HZ: tuple[tuple[str, float], ...] = (
+    ("HEARTBEAT", 1.0),
+    ("SYS_STATUS", 1.0),
+    ("EXTENDED_SYS_STATE", 1.0),
+    ("ATTITUDE", 15.0),
+    ("LOCAL_POSITION_NED", 1.0),
+)
+"""The GCS link's telemetry before anyone asks, a ground station's modest rates (ArduPilot: HEARTBEAT
+only).  PX4 SITL's own GCS link sends more: ATTITUDE and LOCAL_POSITION_NED at about 46 Hz of its time."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +202,33 @@ class EmulatorStats:
     bad_signatures: int = 0
     vision_received: int = 0
     outage_dropped: int = 0
+    peers: int = 0
+    """Peers seen: the vehicle port's (its first included) and the GCS link's."""
+    peers_refused: int = 0
+    """Packets from peers beyond :data:`MAX_PEERS`, ignored."""
+    ignored_setpoints: int = 0
+    """SET_ATTITUDE_TARGET from a peer other than the offboard one, ignored."""
+    gcs_packets: int = 0
+    """Packets received on the GCS link."""
+
+
+class _Link:
+    """One MAVLink link of the emulator: its packer (sequence, signing), outbox and telemetry schedule."""
+
+    __slots__ = ("codec", "mav", "next_due", "next_send", "outbox", "periods", "streams")
+
+    def __init__(self, config: EmulatorConfig, component_id: int, streams: tuple[tuple[str, float], ...]) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.codec = FrameCodec(self.mav, _HOT_IDS)
+        if config.signing_key is not None:
+            # PX4 accepts an unsigned HEARTBEAT; everything else must be signed.
+            configure_signing(self.mav, config.signing_key, allow_unsigned=lambda mav, msg_id: msg_id == 0)
+        self.streams = streams
+        self.outbox: list[bytes] = []
+        self.next_send: dict[str, float] = {name: 0.0 for name, _ in streams}
+        self.periods = {name: 1.0 / rate for name, rate in streams}
+        self.next_due = min(self.next_send.values(), default=math.inf)  # the earliest of next_send
 
 
 class VehicleSim:
@@ -200,7 +264,8 @@ class EmulatorServer:
     Parameters
     ----------
     transport:
-        A listening UDP transport (it answers the first peer that speaks).
+        A listening UDP transport (it answers the first peer that speaks; with
+        ``serve_others`` the other peers that speak there are served too).
     config:
         The emulator run.
     lockstep:
@@ -211,6 +276,11 @@ class EmulatorServer:
         Longest wall-clock wait for the peer's reply to one tick, s.
     duration_s:
         Stop after this much simulated time (``None``: run until stopped).
+    mocap_transport:
+        Where ATT_POS_MOCAP goes instead of the vehicle link (a separate mocap system).
+    gcs_transport:
+        A GCS link: a transport connected to a ground station's address (PX4
+        SITL's 14550), served from the first tick whether or not it has spoken.
     """
 
     def __init__(
@@ -223,6 +293,7 @@ class EmulatorServer:
         lockstep_timeout_s: float = 0.5,
         duration_s: float | None = None,
         mocap_transport: UdpTransport | None = None,
+        gcs_transport: UdpTransport | None = None,
     ) -> None:
         self.sim = VehicleSim(config)
         self.config = config
@@ -231,11 +302,14 @@ class EmulatorServer:
         self._speed = speed
         self._lockstep_timeout_s = lockstep_timeout_s
         self._duration_s = duration_s
-        self._mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
-        self._mav.robust_parsing = True
+        # The vehicle link, and the link whose traffic is being handled (its packer and outbox
+        # in _mav, _codec and _outbox): the vehicle link but while a GCS link's is.
+        self._main = _Link(config, config.component_id, config.streams)
+        self._link = self._main
+        self._mav = self._main.mav
         # The tuple fast path (flight.wire): the commands and TIMESYNC in, the mocap
         # pose, TIMESYNC and the default telemetry streams out.
-        self._codec = FrameCodec(self._mav, (82, 111, 138, 31, 32, 245, 1, 0))
+        self._codec = self._main.codec
         # ATT_POS_MOCAP carries the mocap model's own noise as its covariance (upper
         # triangle of the 6x6 pose covariance, row-major: x, y, z, roll, pitch, yaw).
         pv, av = config.mocap.position_noise_m ** 2, config.mocap.attitude_noise_rad ** 2
@@ -243,16 +317,22 @@ class EmulatorServer:
         for index, variance in zip((0, 6, 11, 15, 18, 20), (pv, pv, pv, av, av, av)):
             covariance[index] = variance
         self._mocap_covariance = tuple(covariance)
-        if config.signing_key is not None:
-            # PX4 accepts an unsigned HEARTBEAT; everything else must be signed.
-            configure_signing(self._mav, config.signing_key, allow_unsigned=lambda mav, msg_id: msg_id == 0)
         self._peer_locked = config.signing_key is None
         self._mocap_transport = mocap_transport
         self._mocap_mav = mavlink2.MAVLink(None, srcSystem=config.system_id, srcComponent=197)
-        self._outbox: list[bytes] = []
-        self._next_send: dict[str, float] = {name: 0.0 for name, _ in config.streams}
-        self._periods = {name: 1.0 / rate for name, rate in config.streams}
-        self._next_due = min(self._next_send.values(), default=math.inf)  # the earliest of _next_send
+        self._outbox: list[bytes] = self._main.outbox
+        # Other peers on the vehicle port (address -> packets), only with a transport that returns them.
+        self._serves_others = bool(getattr(transport, "serves_others", False))
+        self._others: dict[tuple[str, int], int] = {}
+        self._peer_seen = False  # the vehicle port's peer is counted in stats.peers
+        self._time_peer_known = False  # a TIMESYNC reply from the vehicle port's peer has been seen
+        self._setpoint_source: object = _NOBODY  # the offboard peer: an address (None: the only one), or the GCS link
+        self._gcs_transport = gcs_transport
+        self._gcs: _Link | None = None
+        if gcs_transport is not None:
+            self._gcs = _Link(config, config.component_id,
+                              (("HEARTBEAT", 1.0),) if config.flavour == "ardupilot" else GCS_RATES_HZ)
+            self._gcs_spoke = False
         self._outages = tuple(config.link_outages)
         self._awaiting_ns: int | None = None
         self._peer_silent = False
@@ -274,13 +354,24 @@ class EmulatorServer:
         self._outbox.append(packet)
         return True
 
+    def _use(self, link: _Link) -> None:
+        """Pack, queue and schedule on ``link`` from now on (the vehicle link, or the GCS link for a moment)."""
+        self._link, self._mav, self._codec, self._outbox = link, link.mav, link.codec, link.outbox
+
     def _flush(self) -> None:
-        if self._outbox:
+        """Send the vehicle link's outbox: to its peer, and the same datagram to the port's other peers."""
+        outbox = self._main.outbox
+        if outbox:
             if self._outages and self._in_outage():
-                self.stats.outage_dropped += len(self._outbox)
+                self.stats.outage_dropped += len(outbox)
             else:
-                self._transport.send(b"".join(self._outbox))
-            self._outbox.clear()
+                datagram = b"".join(outbox)
+                self._transport.send(datagram)
+                if self._others:
+                    send_to = self._transport.send_to
+                    for address in self._others:
+                        send_to(datagram, address)
+            outbox.clear()
 
     def _in_outage(self) -> bool:
         """Whether a scheduled link outage holds now (callers skip the call when none is scheduled)."""
@@ -324,12 +415,17 @@ class EmulatorServer:
                 stats.bad_packets += 1
         return messages
 
-    def _handle_datagram(self, data: bytes) -> bool:
-        """Apply every packet of a datagram; True if it held the awaited tick reply."""
+    def _handle_datagram(self, data: bytes, sender: tuple[str, int] | None = None) -> bool:
+        """Apply every packet of a datagram from the vehicle port; True if it held the awaited tick reply.
+
+        ``sender`` is None where the transport serves one peer only.
+        """
         stats = self.stats
         if self._outages and self._in_outage():
             stats.outage_dropped += 1
             return False
+        if sender is not None and self._peer_locked and sender != self._transport.peer:
+            return self._handle_other(data, sender)
         messages = self._decode(data)
         if not self._peer_locked:
             # Signing: the first correctly signed packet chooses the peer.
@@ -338,6 +434,63 @@ class EmulatorServer:
                 self._peer_locked = True
             else:
                 return False
+        if not self._peer_seen and messages:
+            self._peer_seen = True
+            stats.peers += 1
+        if not self._others:
+            return self._apply(messages, sender)
+        # Other peers get the link's datagrams: the peer's own answers go to it alone.
+        answers: list[bytes] = []
+        self._outbox = answers
+        try:
+            replied = self._apply(messages, sender)
+        finally:
+            self._outbox = self._main.outbox
+        if answers:
+            self._transport.send(b"".join(answers))
+        return replied
+
+    def _handle_other(self, data: bytes, sender: tuple[str, int]) -> bool:
+        """A datagram from another peer on the vehicle port: answered to it alone.
+
+        True only if it echoed the awaited tick and no peer had yet: it becomes the time peer.
+        """
+        stats = self.stats
+        messages = self._decode(data)
+        if sender not in self._others:
+            if not messages or (self._main.mav.signing.secret_key is not None
+                                and not any(m.get_signed() for m in messages)):
+                return False  # garbage, or unsigned with a key: counted by _decode, no peer
+            if len(self._others) + 1 >= MAX_PEERS:
+                stats.peers_refused += len(messages)
+                return False
+            self._others[sender] = 0
+            stats.peers += 1
+            log.info("peer %s:%d on the vehicle port (%d peers)", *sender, len(self._others) + 1)
+        self._others[sender] += len(messages)
+        answers: list[bytes] = []
+        self._outbox = answers
+        try:
+            echoed = self._apply(messages, sender)
+        finally:
+            self._outbox = self._main.outbox
+        if answers:
+            self._transport.send_to(b"".join(answers), sender)
+        if not echoed or self._time_peer_known:
+            return False
+        # The first peer to echo a tick follows the emulator's time: it becomes the link's peer.
+        previous = self._transport.peer
+        self._transport.set_peer(sender)
+        del self._others[sender]
+        if previous is not None:
+            self._others[previous] = 0
+        log.info("time peer %s:%d (it answers the lockstep TIMESYNC)", *sender)
+        return True
+
+    def _apply(self, messages: list[Any], source: object) -> bool:
+        """Apply decoded packets from ``source`` (an address, None, or the GCS link); True if one
+        echoed the awaited tick."""
+        stats = self.stats
         replied = False
         sim = self.sim
         now = sim.time_s
@@ -352,6 +505,8 @@ class EmulatorServer:
                     if v[9] != 0 and v[9] != own:
                         stats.foreign_packets += 1
                         continue
+                    if source != self._setpoint_source and not self._offboard_source(source):
+                        continue
                     q = (v[1], v[2], v[3], v[4])
                     sim.autopilot.on_attitude_target(
                         now, v[11], quaternion_ned_frd_to_enu_flu(q) if v[1] or v[2] or v[3] or v[4] else _NO_ATTITUDE, v[8])
@@ -362,12 +517,20 @@ class EmulatorServer:
                     else:  # a peer's own request: answer like PX4
                         self._queue(self._mav.timesync_encode(int(now * 1e9), v[1]))
                 continue
-            replied = self._handle_message(msg, now, own) or replied
+            replied = self._handle_message(msg, now, own, source) or replied
         if sim.autopilot.statustexts:
             self._queue_statustexts()
         return replied
 
-    def _handle_message(self, m: Any, now: float, own: int) -> bool:
+    def _offboard_source(self, source: object) -> bool:
+        """Whether ``source`` may stream setpoints: the first to send one becomes the offboard peer."""
+        if self._setpoint_source is _NOBODY:
+            self._setpoint_source = source
+            return True
+        self.stats.ignored_setpoints += 1
+        return False
+
+    def _handle_message(self, m: Any, now: float, own: int, source: object = None) -> bool:
         """Apply one pymavlink message; True if it was the awaited tick reply."""
         msg_id = m.get_msgId()
         if msg_id < 0:
@@ -378,6 +541,8 @@ class EmulatorServer:
         if msg_id == 82:  # SET_ATTITUDE_TARGET
             if m.target_system not in (0, own):
                 self.stats.foreign_packets += 1
+                return False
+            if source != self._setpoint_source and not self._offboard_source(source):
                 return False
             q = quaternion_ned_frd_to_enu_flu(tuple(m.q)) if any(m.q) else _NO_ATTITUDE
             sim.autopilot.on_attitude_target(now, m.type_mask, q, m.thrust)
@@ -411,9 +576,14 @@ class EmulatorServer:
         return False
 
     def _queue_statustexts(self) -> None:
+        """The autopilot's STATUSTEXTs, to every link (whoever's command caused them)."""
         texts = self.sim.autopilot.statustexts
+        links = (self._main,) if self._gcs is None else (self._main, self._gcs)
         for severity, text in texts:
-            self._queue(self._mav.statustext_encode(severity, text.encode()[:50]))
+            for link in links:
+                mav = link.mav
+                link.outbox.append(bytes(mav.statustext_encode(severity, text.encode()[:50]).pack(mav)))
+                mav.seq = (mav.seq + 1) % 256
         texts.clear()
 
     def _command(self, now: float, command: int, params: tuple[float, ...]) -> int:
@@ -425,7 +595,7 @@ class EmulatorServer:
                 return MAV_RESULT["DENIED"]  # as ArduCopter does: ODOMETRY is input only
             interval_us = params[1]
             if interval_us == 0:
-                rate = dict(self.config.streams).get(name, 0.0)
+                rate = dict(self._link.streams).get(name, 0.0)
             else:
                 rate = 0.0 if interval_us < 0 else 1e6 / interval_us
             self._set_rate(name, rate)
@@ -437,15 +607,17 @@ class EmulatorServer:
         return self.sim.autopilot.on_command(now, command, params)
 
     def _set_rate(self, name: str, rate_hz: float) -> None:
+        """Change one stream's rate on the link the request came in on."""
+        link = self._link
         if rate_hz <= 0:
-            self._periods.pop(name, None)
-            self._next_send.pop(name, None)
-            self._next_due = min(self._next_send.values(), default=math.inf)
+            link.periods.pop(name, None)
+            link.next_send.pop(name, None)
+            link.next_due = min(link.next_send.values(), default=math.inf)
             return
         # Telemetry leaves with the ticks: no faster than the tick rate.
-        self._periods[name] = max(1.0 / rate_hz, self.config.tick_s)
-        self._next_send.setdefault(name, self.sim.time_s)
-        self._next_due = min(self._next_send.values())
+        link.periods[name] = max(1.0 / rate_hz, self.config.tick_s)
+        link.next_send.setdefault(name, self.sim.time_s)
+        link.next_due = min(link.next_send.values())
 
     def _set_mode_message(self, now: float, custom_mode: int) -> None:
         ap = self.sim.autopilot
@@ -492,13 +664,17 @@ class EmulatorServer:
             self._queue_poses(poses)
         if sim.autopilot.statustexts:
             self._queue_statustexts()
-        if t + 1e-9 >= self._next_due:
-            next_send, periods = self._next_send, self._periods
-            for name, next_t in next_send.items():
-                if t + 1e-9 >= next_t:
-                    next_send[name] = next_t + periods[name]
-                    self._queue_telemetry(name, t)
-            self._next_due = min(next_send.values(), default=math.inf)
+        if t + 1e-9 >= self._main.next_due:
+            self._queue_due(self._main, t)
+
+    def _queue_due(self, link: _Link, t: float) -> None:
+        """Queue the streams of the current link (``link``) that are due at ``t``."""
+        next_send, periods = link.next_send, link.periods
+        for name, next_t in next_send.items():
+            if t + 1e-9 >= next_t:
+                next_send[name] = next_t + periods[name]
+                self._queue_telemetry(name, t)
+        link.next_due = min(next_send.values(), default=math.inf)
 
     def _queue_poses(self, poses: list[PoseSample]) -> None:
         covariance = self._mocap_covariance
@@ -572,13 +748,15 @@ class EmulatorServer:
     def run(self) -> EmulatorStats:
         """Serve until :attr:`stop_requested`, or until ``duration_s`` of simulated time."""
         transport = self._transport
-        # Wait for a peer: nothing to serve, and in lockstep no reason for time to pass.
-        while not self.stop_requested:
+        serves_others = self._serves_others
+        # Wait for a peer on the vehicle port: in lockstep no reason for time to pass, in real
+        # time nothing to serve (unless a GCS link is there: the vehicle runs, as PX4 SITL does).
+        while not self.stop_requested and (self._lockstep or self._gcs is None):
             try:
                 data = transport.receive(0.2)
             except LinkTimeout:
                 continue
-            self._handle_datagram(data)
+            self._handle_datagram(data, transport.last_sender if serves_others else None)
             if self._peer_locked:
                 break
         wall_start = time.monotonic()
@@ -596,6 +774,8 @@ class EmulatorServer:
             z = sim.state.position_m[2]
             self.max_height_m = max(self.max_height_m, z)
             self._queue_tick_messages()
+            if self._gcs is not None:
+                self._serve_gcs()
             if self._lockstep and self._outages and self._in_outage():
                 outbox.clear()  # the radio is out: nothing leaves, nothing is awaited
                 self._drain_outage()
@@ -624,16 +804,55 @@ class EmulatorServer:
                 return
             self.stats.outage_dropped += 1
 
+    def _serve_gcs(self) -> None:
+        """The GCS link's tick: read what it sent (without waiting), then send it what is due."""
+        gcs, transport = self._gcs, self._gcs_transport
+        assert gcs is not None and transport is not None
+        stats = self.stats
+        out = self._outages and self._in_outage()
+        self._use(gcs)
+        try:
+            for _ in range(_GCS_DATAGRAMS_PER_TICK):  # a flood cannot hold the tick
+                try:
+                    data = transport.receive(0.0)
+                except LinkTimeout:
+                    break
+                if out:
+                    stats.outage_dropped += 1
+                    continue
+                messages = self._decode(data)
+                if gcs.mav.signing.secret_key is not None and not any(m.get_signed() for m in messages):
+                    continue  # counted by _decode
+                if messages and not self._gcs_spoke:
+                    self._gcs_spoke = True
+                    stats.peers += 1
+                    log.info("ground station on the GCS link")
+                stats.gcs_packets += len(messages)
+                self._apply(messages, gcs)  # a TIMESYNC echo from here never ends a tick
+            t = self.sim.time_s
+            if t + 1e-9 >= gcs.next_due:
+                self._queue_due(gcs, t)
+        finally:
+            self._use(self._main)
+        if gcs.outbox:
+            if out:
+                stats.outage_dropped += len(gcs.outbox)
+            else:
+                transport.send(b"".join(gcs.outbox))
+            gcs.outbox.clear()
+
     def _serve_until(self, deadline: float) -> None:
+        transport = self._transport
+        serves_others = self._serves_others
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return
             try:
-                data = self._transport.receive(remaining)
+                data = transport.receive(remaining)
             except LinkTimeout:
                 return
-            self._handle_datagram(data)
+            self._handle_datagram(data, transport.last_sender if serves_others else None)
             self._flush()  # command acks go out at once in real time
 
     def _await_reply(self, wall_start: float, tick_s: float) -> None:
@@ -644,14 +863,17 @@ class EmulatorServer:
         # The first wait is the whole limit, the same every tick, so the transport
         # need not change its socket's timeout (a system call) for it.
         remaining = limit
+        transport = self._transport
+        serves_others = self._serves_others
         while remaining > 0:
             try:
-                data = self._transport.receive(remaining)
+                data = transport.receive(remaining)
             except LinkTimeout:
                 pass
             else:
-                if self._handle_datagram(data):
+                if self._handle_datagram(data, transport.last_sender if serves_others else None):
                     self._peer_silent = False
+                    self._time_peer_known = True
                     break
             remaining = deadline - time.monotonic()
         else:
