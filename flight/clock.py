@@ -73,8 +73,10 @@ class VehicleClock:
     expected to run at) and, from the first :meth:`observe`, follows the
     vehicle's stamps: a stamp ahead of the clock moves it there at once; between
     stamps it runs on at the vehicle's measured rate against the wall (its
-    real speed-up, re-measured every ``rate_window_s`` of wall time), so that
-    watchdogs still fire when the vehicle falls silent.  It is continuous (no
+    real speed-up, re-measured every ``rate_window_s`` of wall time) but never
+    faster than the wall, so that watchdogs still fire when the vehicle falls
+    silent, and a sped-up simulation that is merely not scheduled for a moment
+    (a busy machine: 60 ms of wall are 0.6 s at 10x) does not look lost.  It is continuous (no
     jump at the first stamp: the vehicle's boot time is an offset) and never
     runs backwards.  A stamp far behind the clock (a vehicle that rebooted) is
     taken as a new offset.
@@ -105,7 +107,10 @@ class VehicleClock:
         return self._speed
 
     def now(self) -> float:
-        t = self._anchor_t + (self._wall() - self._anchor_wall) * self._speed
+        # Silence runs at no more than the wall's pace: a simulation that is not
+        # scheduled (a busy machine) does not age its own last message either,
+        # and a real vehicle (speed 1) is timed exactly.
+        t = self._anchor_t + (self._wall() - self._anchor_wall) * min(self._speed, 1.0)
         self._last = max(self._last, t)
         return self._last
 

@@ -86,6 +86,7 @@ from flight.preflight import (
     format_point,
     inside_fence,
     preflight_checks,
+    rate_problem,
 )
 from flight.setup import SetupSequence
 from flight.sinks import FlightSink
@@ -397,8 +398,10 @@ class OffboardFlight:
         self._next_countdown_s = 0.0
         self._retry_at_s = math.inf  # a TEMPORARILY_REJECTED mode or arm is asked again then
         self._disarm_backoff_s = 0.5
+        self._disarm_refusals = 0
         self._last_refusal = ""
         self._airborne = False
+        self._pose_wait_problem = ""
         self._liftoff_wait_s = 0.0
         self._last_control_s: float | None = None
         self._forward_next_s = -math.inf
@@ -787,13 +790,18 @@ class OffboardFlight:
             settle = (f", still within {self._config.settled_spread_m * 100:g} cm for {self._config.settled_window_s:g} s"
                       f" (moved {stats.spread_m * 100:.1f} cm)" if stats.count else "")
             return f"a fresh pose stream from the autopilot's estimate (LOCAL_POSITION_NED){settle}; {stats.count} poses so far"
-        return f"a fresh pose stream from the {self._safety.pose_source} ({stats.count} poses so far)"
+        problem = f"; now: {self._pose_wait_problem}" if self._pose_wait_problem else ""
+        return f"a fresh pose stream from the {self._safety.pose_source} ({stats.count} poses so far{problem})"
 
     def _pose_wait_limit(self) -> float:
         cfg = self._config
         return cfg.autopilot_pose_timeout_s if self._from_autopilot else cfg.preflight_timeout_s
 
     def _pose_wait_timeout(self, now: float) -> None:
+        if self._pose_wait_problem:
+            self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: {self._pose_wait_problem} after "
+                         f"{self._pose_wait_limit():g} s{self._said()}")
+            return
         self._finish(Outcome.PREFLIGHT_FAILED, f"preflight failed: no fresh pose stream within "
                      f"{self._pose_wait_limit():g} s ({self._poses} poses from the {self._safety.pose_source}){self._said()}")
 
@@ -805,6 +813,13 @@ class OffboardFlight:
             return
         if self._from_autopilot and stats.spread_m > cfg.settled_spread_m:
             return  # the autopilot's estimate is still converging (PX4's swings for a few seconds)
+        slow = rate_problem(stats, cfg.expected_pose_rate_hz, cfg.min_pose_rate_fraction)
+        if slow is not None:
+            # A stream still ramping up (an autopilot or bridge asked for a faster rate just
+            # now): wait for it, up to the phase's limit, which then names the rate.
+            self._pose_wait_problem = slow
+            return
+        self._pose_wait_problem = ""
         if self._from_autopilot and not self._datum_taken:
             self._datum_taken = True
             # The estimate's height on the ground is the floor: re-read the poses from it.
@@ -968,15 +983,28 @@ class OffboardFlight:
             self._event("disarm was never acknowledged; asking again")
             self._retry_at_s = now + self._disarm_backoff_s
             return
+        if result is None:
+            return
+        command = self._pending.command
+        self._pending = None
+        if command == MAV_CMD_DO_SET_MODE:  # the land mode asked for below
+            self._event(f"land mode: {CommandRejected.RESULT_NAMES.get(result, result)}")
+            self._retry_at_s = now + self._disarm_backoff_s
+            return
         if result == _MAV_RESULT_ACCEPTED:
             self._finish(self._outcome_after_landing, "disarmed")
-        elif result is not None:
-            # The autopilot's land detector has not agreed yet: ask again, less and less often.
-            self._pending = None
-            self._event(f"disarm refused ({CommandRejected.RESULT_NAMES.get(result, result)}){self._said()}; "
-                        f"asking again in {self._disarm_backoff_s:g} s")
-            self._retry_at_s = now + self._disarm_backoff_s
-            self._disarm_backoff_s = min(2.0 * self._disarm_backoff_s, 8.0)
+            return
+        # The autopilot's land detector has not agreed yet: ask again, less and less often.
+        self._disarm_refusals += 1
+        self._event(f"disarm refused ({CommandRejected.RESULT_NAMES.get(result, result)}){self._said()}; "
+                    f"asking again in {self._disarm_backoff_s:g} s")
+        self._retry_at_s = now + self._disarm_backoff_s
+        self._disarm_backoff_s = min(2.0 * self._disarm_backoff_s, 8.0)
+        if self._disarm_refusals == 3 and self._profile is not None and self._outcome_after_landing is not Outcome.ABORTED_BEFORE_ARMING:
+            # ArduCopter in GUIDED_NOGPS may never see itself landed at zero thrust; its land
+            # mode (and PX4's) disarms on touchdown by itself.
+            self._event(f"disarm refused 3 times: asking for {self._profile.land_mode_name}, which disarms on touchdown")
+            self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
 
     def _disarm_timeout(self, now: float) -> None:
         outcome = self._outcome_after_landing

@@ -10,6 +10,7 @@ or ``None``.  Pure functions of their arguments: the offboard loop
 from __future__ import annotations
 
 import collections
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from flight.link import SysStatus
 from flight.trajectory import Trajectory
 from flight.vehicle import VehicleProfile
 
-__all__ = ["Fence", "PoseStreamStats", "format_fence", "format_point", "inside_fence", "preflight_checks"]
+__all__ = ["Fence", "PoseStreamStats", "format_fence", "format_point", "inside_fence", "preflight_checks", "rate_problem"]
 
 Fence = tuple[float, float, float, float, float, float]
 """``(x0, x1, y0, y1, z0, z1)``, ENU, m."""
@@ -62,7 +63,7 @@ class PoseStreamStats:
         The median, not the count, so that a short dropout in the window does not
         read as a slow stream (dropouts have their own failsafe)."""
         times = [p[0] for p in self.recent]
-        gaps = sorted(b - a for a, b in zip(times, times[1:]) if b > a)
+        gaps = sorted(b - a for a, b in itertools.pairwise(times) if b > a)
         return 1.0 / gaps[len(gaps) // 2] if gaps else None
 
     @property
@@ -94,6 +95,14 @@ def format_fence(f: Fence) -> str:
     return f"x {f[0]:g}..{f[1]:g}, y {f[2]:g}..{f[3]:g}, z {f[4]:g}..{f[5]:g} m"
 
 
+def rate_problem(stats: PoseStreamStats, expected_rate_hz: float, min_rate_fraction: float) -> str | None:
+    """Why the pose stream is too slow, or None (also None before the rate is known)."""
+    rate = stats.rate_hz
+    if rate is not None and rate < min_rate_fraction * expected_rate_hz:
+        return f"pose rate {rate:.1f} Hz is below {min_rate_fraction:g} x the expected {expected_rate_hz:g} Hz"
+    return None
+
+
 def preflight_checks(
     position_m: tuple[float, float, float], stats: PoseStreamStats, *, vehicle: VehicleProfile,
     trajectory: Trajectory, fence: Fence | None, status: SysStatus | None, expected_rate_hz: float,
@@ -104,9 +113,9 @@ def preflight_checks(
     rate = stats.rate_hz
     if rate is not None:
         events.append(f"preflight: pose rate {rate:.1f} Hz (expected {expected_rate_hz:g})")
-        if rate < min_rate_fraction * expected_rate_hz:
-            return (f"pose rate {rate:.1f} Hz is below {min_rate_fraction:g} x the expected {expected_rate_hz:g} Hz",
-                    events)
+    slow = rate_problem(stats, expected_rate_hz, min_rate_fraction)
+    if slow is not None:
+        return slow, events
     if stats.max_jump_m > max_jump_m:
         return (f"the pose jumped {stats.max_jump_m:.3f} m between two samples on the ground (limit {max_jump_m:g} m)",
                 events)

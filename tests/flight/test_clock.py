@@ -36,18 +36,22 @@ def test_that_the_vehicle_clock_follows_a_vehicle_five_times_faster_than_the_wal
     assert clock.speed == pytest.approx(5.0, rel=0.02)  # re-measured against the wall
 
 
-def test_that_the_vehicle_clock_runs_on_at_the_measured_rate_when_the_vehicle_falls_silent() -> None:
-    # Fixture: a vehicle at 5x for 2 s of wall time
+def test_that_silence_is_timed_at_no_more_than_the_wall_pace() -> None:
+    # Fixture: a vehicle at 5x for 2 s of wall time, then one at half the wall's pace
     wall = Wall()
-    clock = VehicleClock(speed=1.0, wall=wall)
+    fast = VehicleClock(speed=1.0, wall=wall)
     for i in range(1000):
         wall.t += 0.002
-        clock.observe(0.01 * i)
-    before = clock.now()
+        fast.observe(0.01 * i)
+    slow = VehicleClock(speed=0.5, wall=Wall())
+    before_fast, before_slow = fast.now(), slow.now()
     # Test: 1 s of wall time without a stamp
     wall.t += 1.0
-    # Assert: the watchdogs see 5 s of vehicle time go by
-    assert clock.now() - before == pytest.approx(5.0, rel=0.02)
+    slow._wall.t += 1.0  # type: ignore[attr-defined]
+    # Assert: a sped-up simulation's silence ages at the wall's pace, a slow one at its own
+    assert fast.speed == pytest.approx(5.0, rel=0.02)
+    assert fast.now() - before_fast == pytest.approx(1.0)
+    assert slow.now() - before_slow == pytest.approx(0.5)
 
 
 def test_that_the_vehicle_clock_never_runs_backwards_when_it_ran_ahead() -> None:
