@@ -204,3 +204,27 @@ def test_that_peers_beside_a_lockstep_flight_are_served_and_change_nothing(
     assert peers.other_seen.get("ATT_POS_MOCAP", 0) > 10 and peers.other_seen.get("HEARTBEAT", 0) >= 1
     stopped = next(l for l in out if l.startswith("sim-vehicle stopped"))
     assert re.search(r" 3 peers, 1 setpoints from other peers ignored", stopped), stopped
+
+
+def test_that_a_ground_station_speaking_first_does_not_take_the_lockstep_clock(
+    tmp_path: Path, mission_file: Callable[..., Path],
+) -> None:
+    # Fixture: a ground station is the first peer on the vehicle port; it answers no TIMESYNC.
+    with emulator("--lockstep", "--speed", "max") as (address, out):
+        gcs = mavutil.mavlink_connection(f"udpout:{address}", source_system=255, source_component=190, dialect="common")
+        try:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+            assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None, "the emulator never answered"
+
+            # Test: the stack connects second and echoes the ticks
+            summary = fly_connected(mission_file(), address, tmp_path / "run")
+            served = gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        finally:
+            gcs.close()
+
+    # Assert: the stack took the clock and flew; the ground station stayed served
+    assert summary["outcome"] == "COMPLETED", events(summary)
+    assert max(summary["position_error"]["max"]) < 0.2
+    assert served is not None
+    stopped = next(l for l in out if l.startswith("sim-vehicle stopped"))
+    assert " 2 peers, 0 setpoints from other peers ignored" in stopped, stopped
