@@ -100,7 +100,9 @@ log = logging.getLogger(__name__)
 _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
                   MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
-_LIFTOFF_LEAD_M = 0.05  # before lift-off, the reference climbs at most this far above the vehicle
+_LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
+_LIFTOFF_LEAD_M = 0.05
+_TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading  # before lift-off, the reference climbs at most this far above the vehicle
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
 _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
@@ -128,6 +130,7 @@ class Phase(enum.IntEnum):
 
 _BEFORE_ARMING = frozenset({Phase.CONNECT, Phase.SETUP, Phase.PREFLIGHT, Phase.READY, Phase.STREAM, Phase.OFFBOARD})
 _AIRBORNE = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOLD})
+_FLYING = _AIRBORNE | {Phase.LAND}
 
 
 class Outcome(enum.Enum):
@@ -144,6 +147,7 @@ class Outcome(enum.Enum):
     DRY_RUN = "dry run: every check passed; nothing armed"
     NOT_DISARMED = "landed, but the vehicle refused to disarm: disarm it by hand"
     NO_LIFTOFF = "the vehicle never left the floor: landed and disarmed"
+    TAKEN_OVER = "the autopilot left the offboard mode in flight (pilot, ground station or its failsafe); it landed and disarmed"
 
     @property
     def completed(self) -> bool:
@@ -401,6 +405,8 @@ class OffboardFlight:
         self._disarm_refusals = 0
         self._last_refusal = ""
         self._airborne = False
+        self._takeoff_yaw = (0.0, 0.0)  # heading at the start of the take-off, and the turn to the mission's
+        self._seen_offboard = False
         self._pose_wait_problem = ""
         self._liftoff_wait_s = 0.0
         self._last_control_s: float | None = None
@@ -649,6 +655,22 @@ class OffboardFlight:
         self._last_custom_mode = hb.custom_mode
         self._last_heartbeat = hb
         self._last_heartbeat_s = now
+        profile = self._profile
+        if profile is not None and self.phase in _FLYING and hb.armed:
+            if profile.in_offboard(hb.custom_mode):
+                self._seen_offboard = True
+            elif self._seen_offboard:
+                self._taken_over(hb.custom_mode)
+
+    def _taken_over(self, custom_mode: int) -> None:
+        """The autopilot left the offboard mode in flight: a pilot, a ground station or its own failsafe
+        (ArduCopter's GCS failsafe RTL, PX4's RC override) has the vehicle now."""
+        assert self._profile is not None
+        self._event(f"failsafe: the autopilot left {self._profile.offboard_mode_name} (custom_mode {custom_mode}) in "
+                    "flight: someone or its own failsafe has the vehicle; waiting for it to land and disarm")
+        self._failsafe_outcome = Outcome.TAKEN_OVER
+        self._pending = None
+        self._enter(Phase.FAILSAFE_LAND)
 
     def _pose(self, capture_s: float, now: float, position_m: tuple[float, float, float], attitude: Quaternion) -> None:
         self._estimator.update(capture_s, now, position_m, attitude, self._input_acceleration)
@@ -1069,15 +1091,28 @@ class OffboardFlight:
                 f"{self._config.land_speed_m_s:g} m/s and disarm; nothing was armed")
 
     def _looks_landed(self, now: float) -> bool:
+        """On the floor: close to where the vehicle rested before take-off, no longer sinking, and held
+        up by it (the landing reference below the vehicle).  The floor after a landing need not be the
+        floor before take-off to the millimetre (ArduCopter SITL's settles 3 cm higher)."""
         state = self._estimator.estimate(now)
-        return state.position_m[2] < self._floor_z_m + _ON_FLOOR_M and abs(state.velocity_m_s[2]) < 0.1
+        z = state.position_m[2]
+        if abs(state.velocity_m_s[2]) >= 0.1 or z >= self._floor_z_m + _LANDED_WITHIN_M:
+            return False
+        return z < self._floor_z_m + _ON_FLOOR_M or self._reference(now).position_m[2] < z - _ON_FLOOR_M
 
     def _start_takeoff(self, now: float) -> None:
-        start = self._estimator.estimate(now).position_m
+        state = self._estimator.estimate(now)
+        start = state.position_m
         first = self._trajectory.waypoints_m[0]
         distance = math.dist(start, first)
-        duration = max(distance / self._config.takeoff_speed_m_s, 1.0)
-        self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=self._trajectory.sample(0.0).yaw_rad)
+        mission_yaw = self._trajectory.sample(0.0).yaw_rad
+        # Turn from the heading the vehicle stands at to the mission's along the take-off, at most
+        # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
+        # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
+        turn = math.remainder(mission_yaw - state.yaw_rad, math.tau)
+        duration = max(distance / self._config.takeoff_speed_m_s, 1.0, 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S)
+        self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=mission_yaw)
+        self._takeoff_yaw = (state.yaw_rad, turn)
         self._enter(Phase.TAKEOFF)
 
     def _start_landing(self, reference: Setpoint) -> None:
@@ -1092,7 +1127,15 @@ class OffboardFlight:
     def _reference(self, now: float) -> Setpoint:
         phase = self.phase
         if phase is Phase.TAKEOFF and self._takeoff is not None:
-            return self._takeoff.sample(now - self._phase_start)
+            t = now - self._phase_start
+            sample = self._takeoff.sample(t)
+            yaw0, turn = self._takeoff_yaw
+            if turn == 0.0:
+                return sample
+            u = min(max(t / self._takeoff.duration_s, 0.0), 1.0)
+            blend = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # smoothstep: zero rate at both ends
+            rate = turn * 30.0 * u * u * (1.0 - u) * (1.0 - u) / self._takeoff.duration_s
+            return dataclasses.replace(sample, yaw_rad=math.remainder(yaw0 + turn * blend, math.tau), yaw_rate_rad_s=rate)
         if phase is Phase.LAND and self._landing is not None:
             return self._landing.sample(now - self._phase_start)
         t = 0.0 if self._t0 is None else now - self._t0

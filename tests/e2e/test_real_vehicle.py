@@ -377,3 +377,65 @@ def test_that_mavproxy_arms_the_ardupilot_emulator_and_climbs(tmp_path: Path) ->
     # Assert
     assert armed
     assert top_m > 1.5
+
+
+class _TakeOver:
+    """A ground station on the emulator's GCS link: once it sees the vehicle armed in OFFBOARD it
+    switches it to AUTO.LAND, as a pilot or a GCS operator taking the vehicle back would."""
+
+    def __init__(self) -> None:
+        import socket
+        import threading
+
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.port = int(self.sock.getsockname()[1])
+        self.sent = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        parser = mavlink2.MAVLink(None)
+        while not self._stop.is_set():
+            try:
+                data, peer = self.sock.recvfrom(65536)
+            except OSError:
+                continue
+            for msg in parser.parse_buffer(data) or []:
+                if msg.get_type() != "HEARTBEAT" or self.sent:
+                    continue
+                armed = bool(msg.base_mode & 128)
+                if armed and (msg.custom_mode >> 16) & 0xFF == 6:  # PX4 main mode 6: OFFBOARD
+                    land = mav.command_long_encode(msg.get_srcSystem(), msg.get_srcComponent(), 176, 0,
+                                                   1, 4, 6, 0, 0, 0, 0)  # DO_SET_MODE AUTO.LAND
+                    self.sock.sendto(bytes(land.pack(mav)), peer)
+                    self.sent = True
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.sock.close()
+
+
+@pytest.mark.slow
+def test_that_a_ground_station_taking_the_vehicle_mid_flight_ends_the_offboard_flight(
+        tmp_path: Path, mission_file: Callable[..., Path]) -> None:
+    # Fixture: a long hold, so the ground station's command lands in flight whatever the machine's speed
+    gcs = _TakeOver()
+    path = mission_file({**SHORT, "hold_s": 600.0})
+    try:
+        with emulator("--lockstep", "--speed", "max", "--gcs-to", f"127.0.0.1:{gcs.port}") as (address, out):
+            summary = fly_connected(path, address, tmp_path / "run")
+    finally:
+        gcs.close()
+    # Assert: the stack saw the mode change, stopped flying the mission and waited for the landing
+    assert gcs.sent
+    assert summary["outcome"] == "TAKEN_OVER", events(summary)
+    text = events(summary)
+    assert any(t.startswith("failsafe: the autopilot left OFFBOARD") for t in text), text
+    assert text[-2] == "failsafe: vehicle landed and disarmed", text
+    assert summary["duration_s"] < 600
+    assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
