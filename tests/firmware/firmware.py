@@ -388,8 +388,33 @@ def fly(
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             out, err = proc.communicate()
+    _keep_results(fw, mission, run_dir, extra_args)
     return FlightRun(args=args, returncode=code, ignored_sigterm=ignored_sigterm, wall_s=time.monotonic() - started,
                      stdout=out, stderr=err, run_dir=run_dir)
+
+
+RESULTS_ENV = "FLIGHT_FIRMWARE_RESULTS"
+
+
+def _keep_results(firmware: Firmware, mission: Path, run_dir: Path, extra_args: Sequence[str]) -> None:
+    """With ``FLIGHT_FIRMWARE_RESULTS=DIR``, copy the run directory to ``DIR/FIRMWARE-POSE-MISSION[-N]``
+    (``benchmarks/firmware_table.py DIR`` prints the README's table from them)."""
+    keep = os.environ.get(RESULTS_ENV)
+    if not keep or not run_dir.is_dir():
+        return
+    args = list(extra_args)
+    pose = "estimate" if "autopilot" in args else "mocap"
+    name = f"{firmware.name}-{pose}-{mission.stem}"
+    if any(a.startswith("SIH_MASS") for a in args) or run_dir.name != "run":
+        name += f"-{run_dir.name}"
+    target = Path(keep) / name
+    n = 1
+    while target.exists():
+        n += 1
+        target = Path(keep) / f"{name}-{n}"
+    import shutil
+
+    shutil.copytree(run_dir, target, ignore=shutil.ignore_patterns("traffic.tlog"))
 
 
 
