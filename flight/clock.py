@@ -110,7 +110,8 @@ class VehicleClock:
         # Silence runs at no more than the wall's pace: a simulation that is not
         # scheduled (a busy machine) does not age its own last message either,
         # and a real vehicle (speed 1) is timed exactly.
-        t = self._anchor_t + (self._wall() - self._anchor_wall) * min(self._speed, 1.0)
+        rate = self._speed if self._offset is None else min(self._speed, 1.0)
+        t = self._anchor_t + (self._wall() - self._anchor_wall) * rate
         self._last = max(self._last, t)
         return self._last
 

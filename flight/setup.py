@@ -3,7 +3,8 @@
 In order, each retried until answered or given up:
 
 * SET_MESSAGE_INTERVAL for the telemetry the loop watches (landed state and
-  health; with the autopilot as pose source, its position and attitude);
+  health; with the autopilot as pose source, its position and attitude; else
+  its attitude at 50 Hz, whose stamps are the flight's clock);
 * the hover-thrust parameter (PX4 ``MPC_THR_HOVER``, ArduPilot ``MOT_THST_HOVER``),
   from which the thrust curve is rescaled to the vehicle as it is today;
 * the setpoint-loss timeout (reported, so the user knows the autopilot's failsafe);
@@ -30,6 +31,7 @@ from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 __all__ = ["SetupSequence"]
 
 _GUID_OPTIONS_THRUST = 8
+_CLOCK_RATE_HZ = 50.0  # ATTITUDE_QUATERNION, for its time_boot_ms, with mocap poses
 _MAV_PARAM_TYPE_INT32 = 6
 _MAV_PARAM_TYPE_REAL32 = 9
 _ARDUPILOT_SPEED_UP_CM_S, _ARDUPILOT_SPEED_DN_CM_S = 250.0, 150.0  # WPNAV_SPEED_UP/DN defaults
@@ -94,6 +96,10 @@ class SetupSequence:
         streams = [(245, 5.0), (1, status_rate_hz)]
         if pose_rate_hz is not None:
             streams += [(32, pose_rate_hz), (31, pose_rate_hz)]
+        else:
+            # The flight's clock is the vehicle's (flight.clock.VehicleClock): it needs stamped
+            # telemetry even when poses come from mocap, and ArduPilot sends none unasked.
+            streams += [(31, _CLOCK_RATE_HZ)]
         for msg_id, rate in streams:
             label = f"{MESSAGE_NAMES.get(msg_id, msg_id)} at {rate:g} Hz"
             self._steps.append(_Step(f"SET_MESSAGE_INTERVAL {label}", self._interval_done(label),

@@ -319,7 +319,7 @@ def follow_newest(rec: rr.RecordingStream, urls: Sequence[str], *,
     ok = True
     for url in urls:
         outcome: list[Exception | None] = []
-        worker = threading.Thread(target=lambda u=url: outcome.append(_set_following(connect_viewer, u, store_id, open_wait_s)),
+        worker = threading.Thread(target=lambda u=url, out=outcome: out.append(_set_following(connect_viewer, u, store_id, open_wait_s)),
                                   name="rerun-follow", daemon=True)
         worker.start()
         worker.join(answer_timeout_s)

@@ -14,12 +14,11 @@ needs a GPU or a software Vulkan such as Mesa's lavapipe).
 
 from __future__ import annotations
 
+import time
+import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
-
-import time
-import uuid
 
 import numpy as np
 import pytest

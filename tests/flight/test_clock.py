@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from flight.clock import MonotonicClock, SimClock, VehicleClock
@@ -32,7 +34,7 @@ def test_that_the_vehicle_clock_follows_a_vehicle_five_times_faster_than_the_wal
     # Assert: continuous at the first stamp (boot time is an offset), then the vehicle's time
     assert readings[0] == pytest.approx(0.502)
     assert readings[-1] - readings[0] == pytest.approx(9.99, abs=1e-9)
-    assert all(b >= a for a, b in zip(readings, readings[1:]))
+    assert all(b >= a for a, b in itertools.pairwise(readings))
     assert clock.speed == pytest.approx(5.0, rel=0.02)  # re-measured against the wall
 
 
@@ -66,7 +68,7 @@ def test_that_the_vehicle_clock_never_runs_backwards_when_it_ran_ahead() -> None
         clock.observe(0.01 * i)
         readings.append(clock.now())
     # Assert: monotonic, and after the first rate window it advances at the vehicle's pace
-    assert all(b >= a for a, b in zip(readings, readings[1:]))
+    assert all(b >= a for a, b in itertools.pairwise(readings))
     assert clock.speed == pytest.approx(1.0, rel=0.05)
     assert readings[-1] - readings[-100] == pytest.approx(0.99, rel=0.05)
 

@@ -51,7 +51,8 @@ def test_that_an_autopilot_that_never_answers_is_asked_four_times_then_given_up_
     assert done and why is None
     intervals = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.command == MAV_CMD_SET_MESSAGE_INTERVAL]
     reads = [m.param_id for m in sent if m.get_type() == "PARAM_REQUEST_READ"]
-    assert len(intervals) == 2 * (RETRIES + 1)
+    assert len(intervals) == 3 * (RETRIES + 1)  # EXTENDED_SYS_STATE, SYS_STATUS, ATTITUDE_QUATERNION (the clock)
+    assert {int(m.param1) for m in intervals} == {245, 1, 31}
     assert [m.confirmation for m in intervals[: RETRIES + 1]] == list(range(RETRIES + 1))
     assert reads == ["MPC_THR_HOVER"] * (RETRIES + 1) + ["COM_OF_LOSS_T"] * (RETRIES + 1)
     assert any("never acknowledged (4 tries)" in e for e in events)
@@ -63,7 +64,7 @@ def test_that_the_reported_hover_thrust_rescales_the_thrust_curve() -> None:
     # Fixture
     setup, events, _, _ = _sequence(PX4)
     # Test: answer each request as it comes
-    answers = [CommandAck(MAV_CMD_SET_MESSAGE_INTERVAL, 0)] * 2 + [ParamValue("MPC_THR_HOVER", 0.5, 9), ParamValue("COM_OF_LOSS_T", 1.0, 9)]
+    answers = [CommandAck(MAV_CMD_SET_MESSAGE_INTERVAL, 0)] * 3 + [ParamValue("MPC_THR_HOVER", 0.5, 9), ParamValue("COM_OF_LOSS_T", 1.0, 9)]
     for k, answer in enumerate(answers):
         setup.advance(float(k))
         assert setup.offer(answer)
@@ -88,7 +89,7 @@ def test_that_an_answer_nobody_waits_for_is_not_taken() -> None:
 def test_that_ardupilot_fails_setup_when_guid_options_will_not_hold_the_thrust_bit() -> None:
     # Fixture: ArduPilot with GUID_OPTIONS 0, and a write that does not stick
     setup, _, _, _ = _sequence(ARDUPILOT)
-    answers = ([CommandAck(MAV_CMD_SET_MESSAGE_INTERVAL, 0)] * 2
+    answers = ([CommandAck(MAV_CMD_SET_MESSAGE_INTERVAL, 0)] * 3
                + [ParamValue("MOT_THST_HOVER", 0.35, 9), ParamValue("GUID_TIMEOUT", 3.0, 9),
                   ParamValue("GUID_OPTIONS", 0.0, 6), ParamValue("GUID_OPTIONS", 0.0, 6)])
     # Test
