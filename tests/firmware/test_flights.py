@@ -11,12 +11,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flight.flightplan import make_flight_plan
 from flight.mission import load_mission
+from flight.offboard import SAMPLE_COLUMNS
 from tests.firmware.conftest import StartFirmware
-from tests.firmware.firmware import REPO_ROOT, Firmware, fly
+from tests.firmware.firmware import PX4, REPO_ROOT, Firmware, fly
 
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
@@ -39,19 +41,15 @@ READY_S = {"px4": 10.0, "ardupilot": 50.0}
 # Take-off ramp, landing from up to 2 m at the missions' 0.3 m/s, the landing detectors, disarm.
 MARGIN_S = 30.0
 
-# What the flight loop at the time of writing does on each firmware (issue 11), measured from a
-# fresh start at the speed-ups in tests/firmware/firmware.py: expected to fail until it is fixed.
-_HANG = ("issue 11: against ArduCopter the CONNECT phase waits for a pose stream it asks for only after "
-         "CONNECT, and ignores SIGTERM; killed at the hard timeout")
-_PX4_ACCURACY = "issue 11: PX4 SIH tracks worse than the seed's Table I row with the estimate as pose"
+# Measured on this machine (figures in the reasons): PX4 SIH's angle loop (MC_ROLL_P 4, a quarter
+# of a second) lags the seed's sharp quintic corners and the helix; with mocap in the loop the same
+# flights miss by about as much (tests/firmware/test_mocap_flights.py), so it is the loop, not the
+# estimate. Completion, landing and disarming are still asserted before the accuracy.
+_PX4_ACCURACY = "measured on PX4 SIH at --speed 5 with the estimate as pose"
 KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    **{("ardupilot", name): _HANG for name in SEED_TABLE_I},
-    ("px4", "go2waypoint"): _PX4_ACCURACY + " (x 0.090-0.092 against 0.0897; y 0.10 against 0.055)",
-    ("px4", "trajectory1"): _PX4_ACCURACY + " (8 / 9 / 6 cm against 5.7 / 4.9 / 2.0 cm)",
-    ("px4", "trajectory2"): "issue 11: PX4's estimate starts below z = 0 (-0.18 m seen): preflight 'outside the "
-                            "flight volume'; otherwise as trajectory1",
-    ("px4", "trajectory3_helix_slow"): _PX4_ACCURACY + " (16 / 13 / 7 cm against 1.4 / 2.9 / 5.3 cm)",
-    ("px4", "trajectory4_zigzag_quintic"): _PX4_ACCURACY + " (y 9 cm against 4.4 cm)",
+    ("px4", "trajectory1"): _PX4_ACCURACY + ": 5.3-5.7 / 6.1-7.8 / 1.6-3.1 cm against the seed's 5.7 / 4.9 / 2.0 cm",
+    ("px4", "trajectory3_helix_slow"): _PX4_ACCURACY + ": 2.0-2.6 / 2.6-3.4 / 1.4-1.6 cm against 1.4 / 2.9 / 5.3 cm",
+    ("px4", "trajectory4_zigzag_quintic"): _PX4_ACCURACY + ": 2.3 / 7.0 / 2.3 cm against 1.5 / 4.4 / 5.6 cm",
 }
 
 
@@ -64,11 +62,8 @@ def _timeout_s(firmware: Firmware, speed: float, mission: Path) -> float:
 @pytest.mark.parametrize("name", sorted(SEED_TABLE_I))
 def test_that_a_mission_flies_on_fresh_firmware_with_its_estimate_as_pose(
     name: str, firmware: Firmware, start_firmware_instance: StartFirmware, tmp_path: Path,
-    request: pytest.FixtureRequest,
 ) -> None:
     # Fixture: a fresh firmware instance at the tests' speed-up
-    if (firmware.name, name) in KNOWN_FAILURES:
-        request.applymarker(pytest.mark.xfail(strict=False, reason=KNOWN_FAILURES[firmware.name, name]))
     mission = MISSIONS / f"{name}.yaml"
     running = start_firmware_instance(firmware)
 
@@ -84,5 +79,31 @@ def test_that_a_mission_flies_on_fresh_firmware_with_its_estimate_as_pose(
     seed = SEED_TABLE_I[name]
     if seed is not None:
         flown = tuple(summary["position_error"]["average"])
-        assert all(a < s for a, s in zip(flown, seed, strict=True)), (
-            f"{name} on {firmware.name}: average |error| x/y/z {flown} m, seed's Table I {seed} m")
+        beaten = all(a < s for a, s in zip(flown, seed, strict=True))
+        if not beaten and (firmware.name, name) in KNOWN_FAILURES:
+            pytest.xfail(f"{KNOWN_FAILURES[firmware.name, name]}; this run {flown} m")
+        assert beaten, f"{name} on {firmware.name}: average |error| x/y/z {flown} m, seed's Table I {seed} m"
+
+
+def test_that_a_vehicle_25_percent_heavier_than_its_profile_hovers_within_2_cm_after_10_s(
+    start_firmware_instance: StartFirmware, tmp_path: Path,
+) -> None:
+    # Fixture: PX4 SIH weighing 1.25 kg while the px4_sih profile (and MPC_THR_HOVER) believe 1.0 kg
+    running = start_firmware_instance(PX4, extra_args=["--param", "SIH_MASS=1.25"])
+    mission = MISSIONS / "hover.yaml"
+    # Test
+    flight = fly(running, mission, tmp_path / "run", timeout_s=_timeout_s(PX4, running.speed, mission),
+                 extra_args=["--pose-source", "autopilot"])
+    # Assert: no sag once the learned bias has settled (the seed's PD law sags about 21 cm here)
+    assert flight.returncode == 0, flight.describe()
+    samples = np.genfromtxt(tmp_path / "run" / "samples.csv", delimiter=",", skip_header=1)
+    col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+    hold = samples[samples[:, col["phase"]] == 7]
+    settled = hold[hold[:, col["t_s"]] >= hold[0, col["t_s"]] + 10.0]
+    error = np.abs(settled[:, [col["x_m"], col["y_m"], col["z_m"]]] - settled[:, [col["x_des_m"], col["y_des_m"], col["z_des_m"]]])
+    assert len(settled) > 1000
+    x, y, z = error.mean(axis=0)
+    assert z < 0.02, f"average |error| x/y/z after 10 s: {error.mean(axis=0)} m"
+    # x and y are not what a mass error moves; on PX4 SIH's GNSS estimate they wander 1.5-3.4 cm in
+    # hover at the profile's own mass too (the README's firmware table)
+    assert x < 0.04 and y < 0.04, f"average |error| x/y/z after 10 s: {error.mean(axis=0)} m"
