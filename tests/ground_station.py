@@ -52,23 +52,25 @@ class ConsoleLines:
 
 
 def stop_mavproxy(proc: subprocess.Popen[str]) -> None:
-    """Ask MAVProxy to exit (it closes its telemetry log), then end it by force if it does not."""
-    if proc.poll() is not None:
-        return
-    try:
-        assert proc.stdin is not None
-        proc.stdin.write("exit\n")
-        proc.stdin.flush()
-        proc.stdin.close()
-    except OSError:
-        pass
+    """Ask MAVProxy to exit (it closes its telemetry log), end it by force if it does not, and
+    close its pipes.  Idempotent."""
+    if proc.poll() is None and proc.stdin is not None and not proc.stdin.closed:
+        try:
+            proc.stdin.write("exit\n")
+            proc.stdin.flush()
+        except OSError:
+            pass
     try:
         proc.wait(timeout=10)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait(timeout=10)
-    if proc.stdout is not None:
-        proc.stdout.close()
+    for pipe in (proc.stdin, proc.stdout):
+        if pipe is not None and not pipe.closed:
+            try:
+                pipe.close()
+            except OSError:
+                pass
 
 
 class Forwarded:

@@ -13,7 +13,7 @@ change only its own link (ArduPilot's SR1_, PX4's per-link rates).  On ArduCopte
 system id is MAV_GCS_SYSID (SYSID_MYGCS before 4.7, 255): it is the vehicle's GCS.  With
 FS_GCS_ENABLE 0 (this SITL's value) that changes nothing; with FS_GCS_ENABLE 1 a ground station
 that goes away mid-flight triggers ArduPilot's GCS failsafe (RTL, ``GCS Failsafe``) about
-FS_GCS_TIMEOUT later, which takes the vehicle from the stack.  PX4 flies at a speed-up of 2 here,
+FS_GCS_TIMEOUT later, which takes the vehicle from the stack (the flight ends TAKEN_OVER).  PX4 flies at a speed-up of 2 here,
 not the harness's 5: PX4 SITL's GCS link sends about 46 Hz of ATTITUDE, LOCAL_POSITION_NED and more
 of its own time, so at 5x MAVProxy parses some 2000 messages a wall second (half a core) and on a
 loaded two-core machine the flight lost its pose or link with or without MAVProxy.
@@ -169,3 +169,40 @@ def test_that_mavproxy_on_the_gcs_link_watches_a_flight_on_fresh_firmware(
     if states:  # PX4 streams it on its GCS link; ArduCopter when MAVProxy's stream request covers it
         assert 2 in states and states[-1] == 1, states
     (tmp_path / "seen.json").write_text(json.dumps({"console": console.lines, "link": summary["link"]}, indent=1))
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot"], indirect=True)
+def test_that_a_ground_station_going_away_under_fs_gcs_enable_takes_the_vehicle_on_arducopter(
+    firmware: Any, start_firmware_instance: StartFirmware, tmp_path: Path,
+) -> None:
+    # Fixture: ArduCopter with its GCS failsafe on; MAVProxy (system 255, MAV_GCS_SYSID) on SERIAL1.
+    running = start_firmware_instance(firmware, extra_args=["--param", "FS_GCS_ENABLE=1"])
+    timeout_s = 15.0 + 2.0 * (50.0 + 36.0 + 30.0) / running.speed
+    flight = _Flight(running, tmp_path / "run", timeout_s)
+    deadline = time.monotonic() + 30.0
+    while not _tcp_client_on(5760 + 10 * running.instance):
+        assert time.monotonic() < deadline and flight.alive(), "the stack never connected to SERIAL0 within 30 s"
+        time.sleep(0.1)
+    proc = subprocess.Popen(
+        [sys.executable, _mavproxy_script(), f"--master={_gcs_master(running)}", "--default-modules=mode,arm",
+         f"--state-basedir={tmp_path}"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        console = ConsoleLines(proc.stdout)
+        console.wait_for(r"^ARMED$", 60.0, "MAVProxy never saw the stack arm the vehicle")
+
+        # Test: the ground station goes away in mid-flight (killed: no goodbye)
+        proc.kill()
+        result = flight.join()
+    finally:
+        stop_mavproxy(proc)
+
+    # Assert: ArduPilot's GCS failsafe took the vehicle (RTL, custom mode 6); the stack let it go,
+    #   waited for it to land and disarm, and says so.
+    summary = result.summary()
+    assert summary is not None, result.describe()
+    said = [e["event"] for e in summary["events"]]
+    assert any("GCS Failsafe" in e and "Cleared" not in e for e in said), result.describe()
+    assert "vehicle mode now custom_mode 6" in said, result.describe()
+    assert summary["outcome"] == "TAKEN_OVER", result.describe()
+    assert "failsafe: vehicle landed and disarmed" in said
