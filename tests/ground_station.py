@@ -40,14 +40,14 @@ class ConsoleLines:
         deadline = time.monotonic() + timeout_s
         while (remaining := deadline - time.monotonic()) > 0:
             try:
-                line = self._queue.get(timeout=remaining)
+                got = self._queue.get(timeout=remaining)
             except queue.Empty:
                 break
-            if line is None:
+            if got is None:
                 break
-            self.lines.append(line)
-            if regex.search(line):
-                return line
+            self.lines.append(got)
+            if regex.search(got):
+                return got
         pytest.fail(f"{what}: no line matching {pattern!r} within {timeout_s:g} s; got:\n" + "\n".join(self.lines[-30:]))
 
 

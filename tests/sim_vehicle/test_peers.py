@@ -154,10 +154,10 @@ def test_that_setpoints_come_from_the_first_peer_that_streams(served: tuple[Emul
 
 
 def test_that_peers_beyond_the_limit_are_counted_and_ignored(served: tuple[EmulatorServer, Callable[[int], Peer]]) -> None:
-    server, peer = served
-    peers = [peer(100 + k) for k in range(MAX_PEERS + 2)]
-    for peer in peers:
-        peer.send(peer.mav.heartbeat_encode(6, 8, 0, 0, 4))
+    server, make_peer = served
+    peers = [make_peer(100 + k) for k in range(MAX_PEERS + 2)]
+    for p in peers:
+        p.send(p.mav.heartbeat_encode(6, 8, 0, 0, 4))
     deadline = time.monotonic() + WAIT_S
     while server.stats.peers_refused < 2 and time.monotonic() < deadline:
         peers[0].receive_all(0.05)
