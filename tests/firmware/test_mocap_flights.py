@@ -67,31 +67,24 @@ MARGIN_S = 30.0  # take-off ramp, landing, the landing detectors, disarm
 # stack's pose-loss failsafe (0.5 s) fired in two of six flights at 10x.
 SPEED = {"px4": 5.0, "ardupilot": 5.0}
 
-# Measured on this machine (figures in the reasons): the tracking misses its target. The
-# controller's per-vehicle tuning is being done elsewhere (flight/vehicles/*.yaml,
-# flight/control.py); PX4's figures also move with the load on this shared 2-core machine.
-_PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5"
+# Measured on this machine (figures in the reasons): PX4 SIH's angle loop (MC_ROLL_P 4) lags the
+# sharp corners and holds a hover only to 2-3 cm with the px4_sih profile's gains; ArduCopter SITL
+# meets every target. The test asserts completion, landing and vision fusion first.
+_PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5 (px4_sih profile, bias compensation)"
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("px4", "hover"): _PX4 + ": 1.6 / 1.4 / 1.8 cm alone, 2.6 / 2.0 / 0.8 cm beside other firmware runs (target 2 cm)",
-    ("px4", "go2waypoint"): _PX4 + ": 2.1 / 1.4 / 1.0 cm alone, 3.9 / 5.5 / 1.2 cm under load (seed 9.0 / 5.5 / 8.6 cm)",
-    ("px4", "trajectory1"): _PX4 + ": 3.2 / 4.1 / 1.5 cm alone, 6.1 / 6.1 / 1.7 cm under load (seed 5.7 / 4.9 / 2.0 cm)",
-    ("px4", "trajectory3_helix_slow"): _PX4 + ": 15.3 / 15.3 / 15.5 cm (target 2 cm)",
-    ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 1.2 / 5.2 / 1.5 cm (seed y 4.4 cm)",
+    ("px4", "hover"): _PX4 + ": 2.7 / 2.2 / 0.5 cm (target 2 cm)",
+    ("px4", "trajectory1"): _PX4 + ": 8.0 / 7.7 / 0.9 cm (seed 5.7 / 4.9 / 2.0 cm)",
+    ("px4", "trajectory3_helix_slow"): _PX4 + ": 1.9 / 2.5 / 0.2 cm (target 2 cm)",
+    ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 2.4 / 7.2 / 0.7 cm (seed 1.5 / 4.4 / 5.6 cm)",
 }
 
 # Outcomes seen on firmware that are not the tracking's: the test stops there as an expected
 # failure instead of judging figures of a flight that did not end as flown.
 KNOWN_OUTCOMES: dict[tuple[str, str], str] = {
-    ("ardupilot", "NOT_DISARMED"): (
-        "measured: after touchdown in GUIDED_NOGPS with zero thrust ArduCopter answers every disarm with "
-        "MAV_RESULT_FAILED for the stack's 30 s (its land detector never agrees; 5 of 6 flights at --speedup 5); "
-        "the tracking before it is 0.2-2.0 cm per axis"),
-    ("ardupilot", "PREFLIGHT_FAILED"): (
-        "measured: 'pose rate 36-50 Hz is below 0.5 x the expected 100 Hz' in 3 of 6 flights: the bridge can "
-        "reach SERIAL1 only once the stack is on SERIAL0, and its first frames come at SIM_STATE's default "
-        "rate while the stack's preflight already measures"),
     ("px4", "POSE_LOST"): (
-        "measured: 'no pose for 0.56 s' from the bridge while other runs load this 2-core machine (1 of 6)"),
+        "measured: 'no pose for 0.87 s' on trajectory2 (the seed's scheduled 0.4 s mocap losses) and the "
+        "helix: the bridge stamps PX4's truth with its latest ATTITUDE time, and a stall of either process "
+        "stretches a dropout past the stack's 0.5 s pose timeout (ArduCopter's SIM_STATE path does not)"),
     ("px4", "LINK_LOST"): (
         "measured: 'no HEARTBEAT for 3 s' from PX4 SIH while other firmware and test runs load this 2-core "
         "machine (2 of 6 flights in one run, none in another)"),
