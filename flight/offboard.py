@@ -102,7 +102,8 @@ _COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
 _LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
 _LIFTOFF_LEAD_M = 0.05
-_TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading  # before lift-off, the reference climbs at most this far above the vehicle
+_TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
+_TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step  # before lift-off, the reference climbs at most this far above the vehicle
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
 _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
@@ -1110,6 +1111,8 @@ class OffboardFlight:
         # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
         # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
         turn = math.remainder(mission_yaw - state.yaw_rad, math.tau)
+        if abs(turn) < _TAKEOFF_YAW_STEP_RAD:
+            turn = 0.0  # a step this small is no spin: take the mission's heading at once
         duration = max(distance / self._config.takeoff_speed_m_s, 1.0, 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S)
         self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=mission_yaw)
         self._takeoff_yaw = (state.yaw_rad, turn)
@@ -1255,12 +1258,13 @@ class OffboardFlight:
     def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
         """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
 
-        Before lift-off the floor takes the thrust (the motors may still be
-        spooling up), and on the floor (within 3 cm of the height it rested at
-        in preflight) any net downward force, so nothing moves.  Nothing either
+        While the reference waits for a vehicle that does not lift off (its motors
+        still spooling up) the floor takes the thrust, and on the floor (within
+        3 cm of the height it rested at in preflight) any net downward force, so
+        nothing moves.  Nothing either
         where thrust means a climb rate (ArduPilot's own loop flies it).
         """
-        if self._climb_rate or not self._airborne:
+        if self._climb_rate or (not self._airborne and self._liftoff_wait_s > 0.0):
             return (0.0, 0.0, 0.0)
         w, x, y, z = state.attitude
         a = thrust_n / self._vehicle.mass_kg
