@@ -14,14 +14,10 @@ import json
 import sys
 from pathlib import Path
 
-SEED_TABLE_I = {
-    "hover": (0.0649, 0.0691, 0.0879),
-    "go2waypoint": (0.0897, 0.0547, 0.0857),
-    "trajectory1": (0.0570, 0.0494, 0.0199),
-    "trajectory2": (0.0381, 0.0553, 0.0583),
-    "trajectory3_helix_slow": (0.0136, 0.0293, 0.0527),
-    "trajectory4_zigzag_quintic": (0.0149, 0.0443, 0.0560),
-}
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from flight.metrics import SEED_TABLE_I  # noqa: E402 - after the repository root is on the path
+
 FIRMWARE = {"px4": "PX4 SIH", "ardupilot": "ArduCopter SITL"}
 
 
@@ -39,7 +35,8 @@ def main(argv: list[str]) -> int:
         print("usage: python benchmarks/firmware_table.py RESULTS_DIR (see this file's docstring)", file=sys.stderr)
         return 2
     runs = {p.name: p for p in Path(argv[1]).iterdir() if (p / "summary.json").is_file()}
-    missions = list(SEED_TABLE_I) + sorted({n.split("-", 2)[2] for n in runs} - set(SEED_TABLE_I))
+    flown = {n.split("-", 2)[2] for n in runs}
+    missions = [m for m in SEED_TABLE_I if m in flown] + sorted(flown - set(SEED_TABLE_I))
     print("| mission | firmware | estimate as pose: position, cm | velocity, cm/s | mocap in the loop: position, cm "
           "| velocity, cm/s | seed Table I, cm |")
     print("| --- | --- | --- | --- | --- | --- | --- |")

@@ -14,7 +14,19 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["axis_errors", "format_tables", "tracking_errors"]
+__all__ = ["SEED_TABLE_I", "axis_errors", "format_tables", "tracking_errors"]
+
+SEED_TABLE_I: dict[str, tuple[float, float, float]] = {
+    "hover": (0.0649, 0.0691, 0.0879),
+    "go2waypoint": (0.0897, 0.0547, 0.0857),
+    "trajectory1": (0.0570, 0.0494, 0.0199),
+    "trajectory2": (0.0381, 0.0553, 0.0583),
+    "trajectory3_helix_slow": (0.0136, 0.0293, 0.0527),
+    "trajectory3_helix_fast": (0.0110, 0.0299, 0.0538),
+    "trajectory4_zigzag_cubic": (0.0182, 0.0384, 0.0552),
+    "trajectory4_zigzag_quintic": (0.0149, 0.0443, 0.0560),
+}
+"""The seed's Table I: average x / y / z position error (m) per mission, the rows to beat."""
 
 _TRACKED_PHASES = (6.0, 7.0)  # Phase.TRACK, Phase.HOLD
 

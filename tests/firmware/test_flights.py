@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from flight.flightplan import make_flight_plan
+from flight.metrics import SEED_TABLE_I as SEED_ROWS
 from flight.mission import load_mission
 from flight.offboard import SAMPLE_COLUMNS
 from tests.firmware.conftest import StartFirmware
@@ -24,15 +25,12 @@ pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
 MISSIONS = REPO_ROOT / "missions"
 
-# The seed's Table I, average x / y / z position error, m (README "Results against the seed").
+# The seed's Table I rows (flight.metrics) of the missions flown here; window_astar is planned and
+# has no row: it must complete.
 SEED_TABLE_I: dict[str, tuple[float, float, float] | None] = {
-    "hover": (0.0649, 0.0691, 0.0879),
-    "go2waypoint": (0.0897, 0.0547, 0.0857),
-    "trajectory1": (0.0570, 0.0494, 0.0199),
-    "trajectory2": (0.0381, 0.0553, 0.0583),
-    "trajectory3_helix_slow": (0.0136, 0.0293, 0.0527),
-    "trajectory4_zigzag_quintic": (0.0149, 0.0443, 0.0560),
-    "window_astar": None,  # planned: no seed row; it must complete
+    **{name: SEED_ROWS[name] for name in ("hover", "go2waypoint", "trajectory1", "trajectory2",
+                                           "trajectory3_helix_slow", "trajectory4_zigzag_quintic")},
+    "window_astar": None,
 }
 
 # Simulated seconds before a fresh firmware arms: PX4 SIH about 4 s; ArduCopter SITL reports a
