@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from flight.metrics import SEED_TABLE_I  # noqa: E402 - after the repository root is on the path
+from flight.metrics import SEED_TABLE_I
 
 FIRMWARE = {"px4": "PX4 SIH", "ardupilot": "ArduCopter SITL"}
 
