@@ -148,6 +148,7 @@ class Outcome(enum.Enum):
     DRY_RUN = "dry run: every check passed; nothing armed"
     NOT_DISARMED = "landed, but the vehicle refused to disarm: disarm it by hand"
     NO_LIFTOFF = "the vehicle never left the floor: landed and disarmed"
+    DISARMED_IN_FLIGHT = "the autopilot disarmed the vehicle before the mission ended (its land detector or a failsafe)"
     TAKEN_OVER = "the autopilot left the offboard mode in flight (pilot, ground station or its failsafe); it landed and disarmed"
 
     @property
@@ -408,6 +409,7 @@ class OffboardFlight:
         self._airborne = False
         self._takeoff_yaw = (0.0, 0.0)  # heading at the start of the take-off, and the turn to the mission's
         self._seen_offboard = False
+        self._seen_armed = False
         self._pose_wait_problem = ""
         self._liftoff_wait_s = 0.0
         self._last_control_s: float | None = None
@@ -657,6 +659,17 @@ class OffboardFlight:
         self._last_heartbeat = hb
         self._last_heartbeat_s = now
         profile = self._profile
+        if profile is not None and self.phase in _FLYING and not hb.armed and self._seen_armed:
+            if self.phase is Phase.LAND:  # its own auto-disarm after touchdown (PX4 COM_DISARM_LAND)
+                self._finish(self._outcome_after_landing, "landed; disarmed by the autopilot")
+                return
+            # Its land detector or a failsafe disarmed it mid-mission (PX4 disarms a vehicle it
+            # believes landed after COM_DISARM_LAND): the mission is over, whatever the setpoints say.
+            self._finish(Outcome.DISARMED_IN_FLIGHT, f"failsafe: the autopilot disarmed the vehicle in {self.phase.name}"
+                         f"{self._said()}; the mission is over")
+            return
+        if hb.armed and self.phase in _FLYING:
+            self._seen_armed = True
         if profile is not None and self.phase in _FLYING and hb.armed:
             if profile.in_offboard(hb.custom_mode):
                 self._seen_offboard = True

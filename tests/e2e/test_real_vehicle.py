@@ -381,9 +381,11 @@ def test_that_mavproxy_arms_the_ardupilot_emulator_and_climbs(tmp_path: Path) ->
 
 class _TakeOver:
     """A ground station on the emulator's GCS link: once it sees the vehicle armed in OFFBOARD it
-    switches it to AUTO.LAND, as a pilot or a GCS operator taking the vehicle back would."""
+    switches it to AUTO.LAND (or, with ``kill``, force-disarms it), as a pilot or a GCS operator
+    taking the vehicle back would."""
 
-    def __init__(self) -> None:
+    def __init__(self, kill: bool = False) -> None:
+        self.kill = kill
         import socket
         import threading
 
@@ -409,8 +411,12 @@ class _TakeOver:
                     continue
                 armed = bool(msg.base_mode & 128)
                 if armed and (msg.custom_mode >> 16) & 0xFF == 6:  # PX4 main mode 6: OFFBOARD
-                    land = mav.command_long_encode(msg.get_srcSystem(), msg.get_srcComponent(), 176, 0,
-                                                   1, 4, 6, 0, 0, 0, 0)  # DO_SET_MODE AUTO.LAND
+                    if self.kill:  # MAV_CMD_COMPONENT_ARM_DISARM 0, forced (21196): motors off in the air
+                        land = mav.command_long_encode(msg.get_srcSystem(), msg.get_srcComponent(), 400, 0,
+                                                       0, 21196, 0, 0, 0, 0, 0)
+                    else:
+                        land = mav.command_long_encode(msg.get_srcSystem(), msg.get_srcComponent(), 176, 0,
+                                                       1, 4, 6, 0, 0, 0, 0)  # DO_SET_MODE AUTO.LAND
                     self.sock.sendto(bytes(land.pack(mav)), peer)
                     self.sent = True
 
@@ -439,3 +445,21 @@ def test_that_a_ground_station_taking_the_vehicle_mid_flight_ends_the_offboard_f
     assert text[-2] == "failsafe: vehicle landed and disarmed", text
     assert summary["duration_s"] < 600
     assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
+
+
+@pytest.mark.slow
+def test_that_a_vehicle_disarmed_in_flight_ends_the_mission_at_once(tmp_path: Path, mission_file: Callable[..., Path]) -> None:
+    # Fixture: a ground station that kills the motors mid-flight (PX4's land detector does the same
+    # to a vehicle it believes landed)
+    gcs = _TakeOver(kill=True)
+    path = mission_file({**SHORT, "hold_s": 600.0})
+    try:
+        with emulator("--lockstep", "--speed", "max", "--gcs-to", f"127.0.0.1:{gcs.port}") as (address, _):
+            summary = fly_connected(path, address, tmp_path / "run")
+    finally:
+        gcs.close()
+    # Assert: not a completed mission, and not 600 s of holding a disarmed vehicle
+    assert gcs.sent
+    assert summary["outcome"] == "DISARMED_IN_FLIGHT", events(summary)
+    assert events(summary)[-2].startswith("failsafe: the autopilot disarmed the vehicle in "), events(summary)
+    assert summary["duration_s"] < 600

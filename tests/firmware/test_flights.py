@@ -33,6 +33,12 @@ SEED_TABLE_I: dict[str, tuple[float, float, float] | None] = {
     "window_astar": None,
 }
 
+# PX4 SIH's estimate takes its height from GNSS by default (EKF2_HGT_REF 1), which rests 0.2-0.7 m
+# off and jumps by up to half a metre after arming (a geofence breach at z = -0.5 m, and a vehicle
+# whose estimate rose 0.47 m on the floor until PX4's land detector disarmed it): a lab flying at
+# 0.5-2 m sets the barometer as height reference, as here.
+ESTIMATE_ARGS: dict[str, tuple[str, ...]] = {"px4": ("--param", "EKF2_HGT_REF=0")}
+
 # Simulated seconds before a fresh firmware arms: PX4 SIH about 4 s; ArduCopter SITL reports a
 # position only once its EKF uses GPS, 41.6 s after the first client connects.
 READY_S = {"px4": 10.0, "ardupilot": 50.0}
@@ -63,7 +69,7 @@ def test_that_a_mission_flies_on_fresh_firmware_with_its_estimate_as_pose(
 ) -> None:
     # Fixture: a fresh firmware instance at the tests' speed-up
     mission = MISSIONS / f"{name}.yaml"
-    running = start_firmware_instance(firmware)
+    running = start_firmware_instance(firmware, extra_args=ESTIMATE_ARGS.get(firmware.name, ()))
 
     # Test
     flight = fly(running, mission, tmp_path / "run", timeout_s=_timeout_s(firmware, running.speed, mission),
@@ -87,7 +93,7 @@ def test_that_a_vehicle_25_percent_heavier_than_its_profile_hovers_within_2_cm_a
     start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:
     # Fixture: PX4 SIH weighing 1.25 kg while the px4_sih profile (and MPC_THR_HOVER) believe 1.0 kg
-    running = start_firmware_instance(PX4, extra_args=["--param", "SIH_MASS=1.25"])
+    running = start_firmware_instance(PX4, extra_args=[*ESTIMATE_ARGS["px4"], "--param", "SIH_MASS=1.25"])
     mission = MISSIONS / "hover.yaml"
     # Test
     flight = fly(running, mission, tmp_path / "run", timeout_s=_timeout_s(PX4, running.speed, mission),
