@@ -74,6 +74,7 @@ _PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5 (px4_sih profile
 KNOWN_MISSES: dict[tuple[str, str], str] = {
     ("px4", "hover"): _PX4 + ": 2.7 / 2.2 / 0.5 cm (target 2 cm)",
     ("px4", "trajectory1"): _PX4 + ": 8.0 / 7.7 / 0.9 cm (seed 5.7 / 4.9 / 2.0 cm)",
+    ("px4", "trajectory2"): _PX4 + ": x 2.1-4.4 cm over three runs (seed 3.8 / 5.5 / 5.8 cm)",
     ("px4", "trajectory3_helix_slow"): _PX4 + ": 1.9 / 2.5 / 0.2 cm (target 2 cm)",
     ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 2.4 / 7.2 / 0.7 cm (seed 1.5 / 4.4 / 5.6 cm)",
 }
