@@ -103,7 +103,8 @@ _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than we
 _LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
 _LIFTOFF_LEAD_M = 0.05
 _TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
-_TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step  # before lift-off, the reference climbs at most this far above the vehicle
+_TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step
+_TAKEOFF_CLIMB_M = 0.3  # a take-off to a first waypoint this far above the floor turns on the way up  # before lift-off, the reference climbs at most this far above the vehicle
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
 _NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
@@ -1124,8 +1125,12 @@ class OffboardFlight:
         # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
         # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
         turn = math.remainder(mission_yaw - state.yaw_rad, math.tau)
-        if abs(turn) < _TAKEOFF_YAW_STEP_RAD:
-            turn = 0.0  # a step this small is no spin: take the mission's heading at once
+        climbs = first[2] - self._floor_z_m > _TAKEOFF_CLIMB_M
+        if abs(turn) < _TAKEOFF_YAW_STEP_RAD or not climbs:
+            # A small step is no spin; and a take-off that stays on the floor (the seed's hover
+            # starts at z = 0) must not idle there turning: PX4 disarms a vehicle armed on the
+            # ground that does not lift off. On the floor a step in heading throws nothing.
+            turn = 0.0
         duration = max(distance / self._config.takeoff_speed_m_s, 1.0, 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S)
         self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=mission_yaw)
         self._takeoff_yaw = (state.yaw_rad, turn)
