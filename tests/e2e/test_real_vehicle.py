@@ -426,40 +426,40 @@ class _TakeOver:
         self.sock.close()
 
 
-@pytest.mark.slow
-def test_that_a_ground_station_taking_the_vehicle_mid_flight_ends_the_offboard_flight(
-        tmp_path: Path, mission_file: Callable[..., Path]) -> None:
-    # Fixture: a long hold, so the ground station's command lands in flight whatever the machine's speed
-    gcs = _TakeOver()
+def _fly_with_ground_station(tmp_path: Path, mission_file: Callable[..., Path], *, kill: bool
+                             ) -> tuple[dict[str, Any], list[str]]:
+    """A long hold (so the ground station acts in flight whatever the machine's speed), flown in
+    lockstep with a :class:`_TakeOver` on the emulator's GCS link; (summary, emulator output)."""
+    gcs = _TakeOver(kill=kill)
     path = mission_file({**SHORT, "hold_s": 600.0})
     try:
         with emulator("--lockstep", "--speed", "max", "--gcs-to", f"127.0.0.1:{gcs.port}") as (address, out):
             summary = fly_connected(path, address, tmp_path / "run")
     finally:
         gcs.close()
-    # Assert: the stack saw the mode change, stopped flying the mission and waited for the landing
     assert gcs.sent
+    assert summary["duration_s"] < 600
+    return summary, out
+
+
+@pytest.mark.slow
+def test_that_a_ground_station_taking_the_vehicle_mid_flight_ends_the_offboard_flight(
+        tmp_path: Path, mission_file: Callable[..., Path]) -> None:
+    # Test: the ground station switches to AUTO.LAND mid-flight
+    summary, out = _fly_with_ground_station(tmp_path, mission_file, kill=False)
+    # Assert: the stack saw the mode change, stopped flying the mission and waited for the landing
     assert summary["outcome"] == "TAKEN_OVER", events(summary)
     text = events(summary)
     assert any(t.startswith("failsafe: the autopilot left OFFBOARD") for t in text), text
     assert text[-2] == "failsafe: vehicle landed and disarmed", text
-    assert summary["duration_s"] < 600
     assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
 
 
 @pytest.mark.slow
 def test_that_a_vehicle_disarmed_in_flight_ends_the_mission_at_once(tmp_path: Path, mission_file: Callable[..., Path]) -> None:
-    # Fixture: a ground station that kills the motors mid-flight (PX4's land detector does the same
-    # to a vehicle it believes landed)
-    gcs = _TakeOver(kill=True)
-    path = mission_file({**SHORT, "hold_s": 600.0})
-    try:
-        with emulator("--lockstep", "--speed", "max", "--gcs-to", f"127.0.0.1:{gcs.port}") as (address, _):
-            summary = fly_connected(path, address, tmp_path / "run")
-    finally:
-        gcs.close()
+    # Test: the ground station kills the motors mid-flight (PX4's land detector does the same to a
+    # vehicle it believes landed)
+    summary, _ = _fly_with_ground_station(tmp_path, mission_file, kill=True)
     # Assert: not a completed mission, and not 600 s of holding a disarmed vehicle
-    assert gcs.sent
     assert summary["outcome"] == "DISARMED_IN_FLIGHT", events(summary)
     assert events(summary)[-2].startswith("failsafe: the autopilot disarmed the vehicle in "), events(summary)
-    assert summary["duration_s"] < 600
