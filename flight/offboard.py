@@ -425,7 +425,6 @@ class OffboardFlight:
         self._last_custom_mode: int | None = None
         self._failsafe_outcome = Outcome.POSE_LOST
         self._link_gap = False
-        self._wall_start = time.monotonic()
         self._rules = self._phase_table()
 
     # ------------------------------------------------------------ the table
@@ -516,7 +515,7 @@ class OffboardFlight:
         LinkTimeout
             Nothing answered at the address (connect timeout).
         """
-        wall_start = self._wall_start = time.monotonic()
+        wall_start = time.monotonic()
         link = self._link
         cfg = self._config
         link.queue_heartbeat()

@@ -17,6 +17,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -402,18 +403,15 @@ def _keep_results(firmware: Firmware, mission: Path, run_dir: Path, extra_args: 
     keep = os.environ.get(RESULTS_ENV)
     if not keep or not run_dir.is_dir():
         return
-    args = list(extra_args)
-    pose = "estimate" if "autopilot" in args else "mocap"
+    pose = "estimate" if "autopilot" in extra_args else "mocap"
     name = f"{firmware.name}-{pose}-{mission.stem}"
-    if any(a.startswith("SIH_MASS") for a in args) or run_dir.name != "run":
+    if run_dir.name != "run":
         name += f"-{run_dir.name}"
     target = Path(keep) / name
     n = 1
     while target.exists():
         n += 1
         target = Path(keep) / f"{name}-{n}"
-    import shutil
-
     shutil.copytree(run_dir, target, ignore=shutil.ignore_patterns("traffic.tlog"))
 
 
