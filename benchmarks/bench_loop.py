@@ -15,7 +15,7 @@ Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the
 * Latency: real-time mode at 200 Hz, time from the pose datagram's arrival to
   the command datagram's send, median and p99.  Reference, same run: the same
   measure for a bare echo that parses the pose and packs a command.
-* With Rerun attached: the same flights with :class:`flight.viewer.RerunSink`
+* With Rerun attached: the same flights with :class:`flight.viewer.recording.RerunSink`
   recording to an .rrd file (what ``--rerun-save`` does; streaming to a viewer
   costs the flight the same encoding work), and a 60 s hover recorded in lockstep.
   Those rows pool three bare and three Rerun flights, alternated.
@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
 from flight.runner import Handoff, RunOptions, fly, lockstep_handoff
-from flight.viewer import (
+from flight.viewer.recording import (
     LOCKSTEP_PERIOD_S,
     REALTIME_PERIOD_S,
     RerunSink,

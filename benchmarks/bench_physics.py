@@ -23,8 +23,9 @@ import time
 
 import numpy as np
 
+from flight.files import load_vehicle
 from flight.frames import quaternion_from_euler
-from flight.vehicle import GRAVITY_M_S2, VehicleProfile, load_vehicle
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.attitude import AttitudeGains
 from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState, compile_kernels
 from sim_vehicle.mocap import MocapConfig, MocapModel

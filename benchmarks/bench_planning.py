@@ -30,9 +30,9 @@ import time
 import numpy as np
 from skimage.graph import MCP_Geometric
 
-from flight.occupancy import OccupancyGrid
-from flight.planning import compile_kernels, plan, search_voxels
-from flight.world import Block, World
+from flight.planning.occupancy import OccupancyGrid
+from flight.planning.search import compile_kernels, plan, search_voxels
+from flight.planning.world import Block, World
 
 RESOLUTION_M = 0.1
 MARGIN_M = 0.2
@@ -133,7 +133,7 @@ def timed(fn, repeats: int):  # type: ignore[no-untyped-def]
 
 def measure_jit() -> tuple[float, float]:
     """Cold compile time (empty numba cache) and cached load time, each in a fresh interpreter."""
-    code = "import time; t=time.perf_counter(); from flight.planning import compile_kernels; print(compile_kernels())"
+    code = "import time; t=time.perf_counter(); from flight.planning.search import compile_kernels; print(compile_kernels())"
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         cold = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,

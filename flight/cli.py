@@ -21,16 +21,14 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from flight import mocap_bridge
 from flight.errors import ConfigError, FlightError, InfeasibleTrajectory, LinkTimeout, PlanningError
+from flight.files import bundled_vehicle_names, load_vehicle, load_world
 from flight.flightplan import FlightPlan, make_flight_plan
+from flight.mavlink.signing import load_signing_key
 from flight.metrics import format_tables
 from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
-from flight.offboard import OffboardFlight, Phase
+from flight.offboard.machine import OffboardFlight, Phase
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
-from flight.signing import load_signing_key
-from flight.vehicle import bundled_vehicle_names, load_vehicle
-from flight.world import load_world
 
 __all__ = ["build_parser", "main"]
 
@@ -109,17 +107,11 @@ def build_parser() -> argparse.ArgumentParser:
     report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     for p in (fly_p, plan_p, report_p):
         _add_rerun_options(p)
-    bridge_p = sub.add_parser(
-        "mocap-bridge", help="send a firmware simulator's ground truth to the stack as ATT_POS_MOCAP",
-        description="Read PX4 SIH's HIL_STATE_QUATERNION or ArduCopter SITL's SIM_STATE, add mocap noise, latency "
-                    "and dropouts, and send ATT_POS_MOCAP to the stack's mocap port (see flight/mocap_bridge.py).",
-        formatter_class=_DefaultsFormatter)
-    mocap_bridge.add_arguments(bridge_p)
     return parser
 
 
 def _add_rerun_options(parser: argparse.ArgumentParser) -> None:
-    """``--viewer``, ``--rerun-connect URL``, ``--rerun-save FILE.rrd`` (see :mod:`flight.viewer`)."""
+    """``--viewer``, ``--rerun-connect URL``, ``--rerun-save FILE.rrd`` (see :mod:`flight.viewer.recording`)."""
     group = parser.add_argument_group("Rerun viewer (any combination)")
     group.add_argument("--viewer", action="store_true", help="start a local Rerun viewer and stream to it")
     group.add_argument("--rerun-connect", metavar="URL", default=None,
@@ -163,8 +155,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _report(args)
         if args.command == "plan":
             return _plan(args)
-        if args.command == "mocap-bridge":
-            return _mocap_bridge(args)
     except ConfigError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
         return 2
@@ -295,31 +285,9 @@ def _fly(args: argparse.Namespace) -> int:
     return 0 if summary["completed"] or summary["outcome"] == "DRY_RUN" else 1
 
 
-def _mocap_bridge(args: argparse.Namespace) -> int:
-    try:
-        bridge = mocap_bridge.bridge_from_args(args)
-    except LinkTimeout as exc:
-        print(f"flight: error: {exc}", file=sys.stderr)
-        return 3
-    stopping: list[int] = []
-    previous = {s: signal.signal(s, lambda signum, frame: stopping.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        stats = bridge.run(stop=lambda: bool(stopping), duration_s=args.duration)
-    except LinkTimeout as exc:
-        print(f"flight: error: {exc}", file=sys.stderr)
-        return 3
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    o = stats.origin
-    where = "none" if o is None else f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_m:.3f} m"
-    print(f"mocap-bridge: {stats.truth_samples} truth samples, {stats.poses_sent} poses sent, origin {where}")
-    return 0
-
-
 def _rerun_sinks(args: argparse.Namespace, name: str) -> list[Any]:
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight import viewer  # rerun loads only when asked for
+        from flight.viewer import recording as viewer  # rerun loads only when asked for
 
         return viewer.sinks_from_args(args, name)
     return []
@@ -343,7 +311,7 @@ def _report(args: argparse.Namespace) -> int:
             raise ConfigError(str(path), "", f"not valid JSON ({exc.msg})", "give a run directory written by 'flight fly'") from exc
         runs.append((summary.get("mission", run_dir.name), _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight import viewer
+        from flight.viewer import recording as viewer
 
         viewer.replay_from_args(args, args.run_dirs)
     if args.json:
@@ -384,7 +352,7 @@ def _plan(args: argparse.Namespace) -> int:
     plan = make_flight_plan(mission, planner=args.planner)
     doc = plan.to_json(mission, args.samples)
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight import viewer
+        from flight.viewer import recording as viewer
 
         viewer.show_plan_from_args(args, mission, plan)
     if args.json:

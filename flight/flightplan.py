@@ -23,14 +23,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from flight.errors import ConfigError, InfeasibleTrajectory, PlanningError
+from flight.files import load_world
 from flight.mission import Mission
-from flight.occupancy import OccupancyGrid
-from flight.planning import RouteResult, check_waypoints_free, plan_route
-from flight.simplify import first_collision
-from flight.timing import fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
-from flight.trajectory import Trajectory, segment_times_from_speed
-from flight.waypoints import chord_filter_indices, remove_duplicates, seed_filter_indices
-from flight.world import World, load_world
+from flight.planning.occupancy import OccupancyGrid
+from flight.planning.search import RouteResult, check_waypoints_free, plan_route
+from flight.planning.simplify import first_collision
+from flight.planning.waypoints import chord_filter_indices, remove_duplicates, seed_filter_indices
+from flight.planning.world import World
+from flight.trajectory.polynomials import Trajectory, segment_times_from_speed
+from flight.trajectory.timing import fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
 
 __all__ = ["FlightPlan", "make_flight_plan"]
 

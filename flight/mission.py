@@ -56,10 +56,16 @@ from typing import Any
 
 import yaml
 
-from flight.control import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains, IntegralGains
+from flight.control.controllers import (
+    SEED_HARDWARE_GAINS,
+    SEED_SIMULATION_GAINS,
+    Gains,
+    IntegralGains,
+)
 from flight.errors import ConfigError
+from flight.files import load_vehicle
 from flight.frames import Vector3
-from flight.vehicle import VehicleProfile, load_vehicle
+from flight.vehicle import VehicleProfile
 
 __all__ = [
     "ControllerSpec",

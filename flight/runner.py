@@ -30,14 +30,16 @@ from typing import Any, Literal, Self
 import numpy as np
 import yaml
 
-from flight.clock import VehicleClock
-from flight.control import GeometricController, PDController
+from flight.control.controllers import GeometricController, PDController
 from flight.errors import ConfigError, LinkTimeout
 from flight.flightplan import FlightPlan, make_flight_plan
-from flight.link import MavlinkLink, TlogWriter
+from flight.mavlink.link import MavlinkLink, TlogWriter
+from flight.mavlink.signing import load_signing_key
+from flight.mavlink.transport import BUSY_POLL_AVAILABLE, Transport, UdpTransport, open_transport
 from flight.metrics import tracking_errors
 from flight.mission import Mission
-from flight.offboard import (
+from flight.offboard.clock import VehicleClock
+from flight.offboard.machine import (
     SAMPLE_COLUMNS,
     FlightConfig,
     FlightResult,
@@ -45,10 +47,8 @@ from flight.offboard import (
     Phase,
     SafetyOptions,
 )
-from flight.signing import load_signing_key
 from flight.sinks import FlightSink
-from flight.trajectory import Trajectory
-from flight.transport import BUSY_POLL_AVAILABLE, Transport, UdpTransport, open_transport
+from flight.trajectory.polynomials import Trajectory
 
 __all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
 

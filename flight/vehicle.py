@@ -1,6 +1,7 @@
 """Vehicle profiles: what a quadrotor is, physically, and what it may be asked to do.
 
-A profile is read from YAML (the bundled ones live in ``flight/vehicles/``).  The
+A profile is built from a mapping (:func:`vehicle_from_mapping`; :mod:`flight.files` reads the
+YAML files, the bundled ones from ``flight/vehicles/``).  The
 offboard side uses it for the mass it *believes*, the thrust curve that maps
 newtons to the normalized thrust of SET_ATTITUDE_TARGET, and the limits a
 trajectory must respect.  The emulator uses the same profile as the vehicle's
@@ -14,11 +15,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
-
-import yaml
 
 from flight.errors import ConfigError
 
@@ -26,8 +23,6 @@ __all__ = [
     "GRAVITY_M_S2",
     "VehicleLimits",
     "VehicleProfile",
-    "bundled_vehicle_names",
-    "load_vehicle",
     "vehicle_from_mapping",
 ]
 
@@ -145,58 +140,6 @@ _FIELDS = {f.name for f in dataclasses.fields(VehicleProfile)}
 _LIMIT_FIELDS = {f.name for f in dataclasses.fields(VehicleLimits)}
 
 
-def bundled_vehicle_names() -> list[str]:
-    """Names of the profiles shipped in ``flight/vehicles``."""
-    folder = resources.files("flight") / "vehicles"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
-
-
-def load_vehicle(name_or_path: str | Path, *, relative_to: Path | None = None) -> VehicleProfile:
-    """Load a vehicle profile by bundled name (``nano``) or by YAML file path.
-
-    Raises
-    ------
-    ConfigError
-        The name is unknown, the file cannot be read, or a field is wrong.
-    """
-    text_name = str(name_or_path)
-    candidates: list[Path] = []
-    path = Path(text_name)
-    if relative_to is not None and not path.is_absolute():
-        candidates.append(relative_to / path)
-    candidates.append(path)
-    for candidate in candidates:
-        if candidate.suffix in (".yaml", ".yml") and candidate.is_file():
-            return _load_file(candidate)
-    if text_name in bundled_vehicle_names():
-        resource = resources.files("flight") / "vehicles" / f"{text_name}.yaml"
-        return _parse(resource.read_text(encoding="utf-8"), f"vehicle profile '{text_name}'")
-    raise ConfigError(
-        text_name,
-        "vehicle",
-        "no such vehicle profile or file",
-        f"use one of {', '.join(bundled_vehicle_names())} or a path to a profile YAML file",
-    )
-
-
-def _load_file(path: Path) -> VehicleProfile:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(str(path), "", f"cannot read the file ({exc.strerror})", "check the path") from exc
-    return _parse(text, str(path))
-
-
-def _parse(text: str, source: str) -> VehicleProfile:
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(source, "", f"not valid YAML ({exc})", "fix the YAML syntax") from exc
-    if not isinstance(data, Mapping):
-        raise ConfigError(source, "", "the file must hold a mapping of fields", "see flight/vehicles/nano.yaml")
-    return vehicle_from_mapping(data, source)
-
-
 def _number(source: str, field: str, value: Any, *, positive: bool = True, allow_zero: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(source, field, f"expected a number, got {value!r}", "write a plain number")
@@ -245,7 +188,7 @@ def vehicle_from_mapping(data: Mapping[str, Any], source: str) -> VehicleProfile
     volume = _vector(source, "flight_volume_m", data["flight_volume_m"], 6, positive=False)
     if not (volume[0] < volume[1] and volume[2] < volume[3] and volume[4] < volume[5]):
         raise ConfigError(source, "flight_volume_m", f"each min must be below its max, got {list(volume)}", "write [xmin, xmax, ymin, ymax, zmin, zmax]")
-    name = data.get("name", Path(source).stem)
+    name = data.get("name", _stem(source))
     if not isinstance(name, str) or not name:
         raise ConfigError(source, "name", f"expected a non-empty string, got {name!r}", "write name: my_quad")
     profile = VehicleProfile(
@@ -273,3 +216,10 @@ def vehicle_from_mapping(data: Mapping[str, Any], source: str) -> VehicleProfile
             "raise max_thrust_n or lower mass_kg",
         )
     return profile
+
+
+def _stem(source: str) -> str:
+    """A file name without folder and suffix (``a/b/quad.yaml`` -> ``quad``), on the text alone."""
+    base = source.replace("\\", "/").rsplit("/", 1)[-1]
+    head, dot, _ = base.rpartition(".")
+    return head if dot and head else base

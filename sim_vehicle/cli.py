@@ -11,9 +11,9 @@ from collections.abc import Sequence
 from types import FrameType
 
 from flight.errors import ConfigError
-from flight.signing import load_signing_key
-from flight.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
-from flight.vehicle import bundled_vehicle_names, load_vehicle
+from flight.files import bundled_vehicle_names, load_vehicle
+from flight.mavlink.signing import load_signing_key
+from flight.mavlink.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.mocap import MocapConfig

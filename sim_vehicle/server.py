@@ -68,11 +68,11 @@ from flight.frames import (
     quaternion_enu_flu_to_ned_frd,
     quaternion_ned_frd_to_enu_flu,
 )
-from flight.link import split_frames
-from flight.signing import configure_signing
-from flight.transport import UdpTransport
+from flight.mavlink.link import split_frames
+from flight.mavlink.signing import configure_signing
+from flight.mavlink.transport import UdpTransport
+from flight.mavlink.wire import FrameCodec
 from flight.vehicle import VehicleProfile
-from flight.wire import FrameCodec
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
@@ -95,7 +95,7 @@ _DATA_STREAMS = {0: ("SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "LOCAL_POSI
 # AUTOPILOT_VERSION capabilities: PARAM_FLOAT 2, COMMAND_INT 8, SET_ATTITUDE_TARGET 64, MAVLINK2 8192.
 _CAPABILITIES = 2 | 8 | 64 | 8192
 _NO_ATTITUDE = (0.0, 0.0, 0.0, 0.0)  # SET_ATTITUDE_TARGET with an all-zero quaternion (rates only)
-# Hot message ids of flight.wire's tuple fast path: the commands and TIMESYNC in, the mocap
+# Hot message ids of flight.mavlink.wire's tuple fast path: the commands and TIMESYNC in, the mocap
 # pose, TIMESYNC and the default telemetry streams out.
 _HOT_IDS = (82, 111, 138, 31, 32, 245, 1, 0)
 
@@ -307,7 +307,7 @@ class EmulatorServer:
         self._main = _Link(config, config.component_id, config.streams)
         self._link = self._main
         self._mav = self._main.mav
-        # The tuple fast path (flight.wire): the commands and TIMESYNC in, the mocap
+        # The tuple fast path (flight.mavlink.wire): the commands and TIMESYNC in, the mocap
         # pose, TIMESYNC and the default telemetry streams out.
         self._codec = self._main.codec
         # ATT_POS_MOCAP carries the mocap model's own noise as its covariance (upper
@@ -347,7 +347,7 @@ class EmulatorServer:
         mav.seq = (mav.seq + 1) % 256  # pack() leaves the sequence alone (mav.send() would advance it)
 
     def _queue_fast(self, msg_id: int, *values: Any) -> bool:
-        """Queue a per-tick packet through :mod:`flight.wire`; False when signing needs pymavlink."""
+        """Queue a per-tick packet through :mod:`flight.mavlink.wire`; False when signing needs pymavlink."""
         packet = self._codec.pack(msg_id, *values)
         if packet is None:
             return False
@@ -704,7 +704,7 @@ class EmulatorServer:
         mav = self._mav
         boot_ms = int(t * 1000.0)
         # The default streams take the tuple fast path (values in wire order, see
-        # flight.wire); pymavlink packs them when signing, and packs the others.
+        # flight.mavlink.wire); pymavlink packs them when signing, and packs the others.
         if name == "ATTITUDE_QUATERNION":
             p, q_, r = s.angular_velocity_rad_s
             qw, qx, qy, qz = quaternion_enu_flu_to_ned_frd(s.attitude)

@@ -1,4 +1,4 @@
-"""Reference geometry for clearance checks, written independently of flight/occupancy.py.
+"""Reference geometry for clearance checks, written independently of flight/planning/occupancy.py.
 
 Shared by the planner, simplifier, flight-plan and flown-mission tests so that
 every clearance assertion uses the same plain clamp formula.

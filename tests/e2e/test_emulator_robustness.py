@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flight.transport import UdpTransport
+from flight.mavlink.transport import UdpTransport
 
 OFFBOARD = 6 << 16
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from flight.files import load_vehicle
 from flight.mission import load_mission
-from flight.offboard import SAMPLE_COLUMNS
-from flight.vehicle import load_vehicle
+from flight.offboard.machine import SAMPLE_COLUMNS
 from sim_vehicle.truth import pair_with_ticks, true_states
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

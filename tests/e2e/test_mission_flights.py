@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flight.offboard import SAMPLE_COLUMNS
-from flight.world import load_world
+from flight.files import load_world
+from flight.offboard.machine import SAMPLE_COLUMNS
 from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

@@ -28,8 +28,8 @@ from rerun.chunk import RrdReader
 
 from flight.cli import main
 from flight.errors import ConfigError
-from flight.offboard import SAMPLE_COLUMNS
-from flight.viewer import TIMELINE, ViewerProcess
+from flight.offboard.machine import SAMPLE_COLUMNS
+from flight.viewer.recording import TIMELINE, ViewerProcess
 
 TEMPORAL = [f"/{kind}/{axis}" for kind in ("position", "velocity") for axis in "xyz"] + [
     "/position_error", "/command/thrust_n", "/command/thrust_norm", "/command/attitude_rad",

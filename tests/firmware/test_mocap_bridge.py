@@ -1,4 +1,4 @@
-"""``flight mocap-bridge`` on real firmware: the simulator's truth arrives as ATT_POS_MOCAP."""
+"""``sim-mocap-bridge`` on real firmware: the simulator's truth arrives as ATT_POS_MOCAP."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def test_that_the_bridge_sends_the_simulators_truth_as_mocap(
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p))
 
     # Test: 2 s of firmware time at 50 Hz, 2 mm noise, 10 ms latency (the defaults)
-    done = subprocess.run([sys.executable, "-m", "flight", "mocap-bridge", "--autopilot", firmware.name,
+    done = subprocess.run([sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", firmware.name,
                            "--instance", str(running.instance), "--to", f"udpout:127.0.0.1:{port}",
                            "--duration", "2", "--timeout", "30", "--seed", "3"],
                           cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=90, check=False)

@@ -2,7 +2,7 @@
 
 Each test starts the firmware fresh and set up to navigate on external vision, with no GPS
 (ArduCopter SITL ``--defaults mocap.parm``; PX4 SIH with EKF2's external-vision parameters), then
-starts ``flight mocap-bridge`` (the simulator's ground truth through the mission's mocap model:
+starts ``sim-mocap-bridge`` (the simulator's ground truth through the mission's mocap model:
 rate, noise, latency, dropouts) feeding the stack's own pose port, and flies
 
     flight fly MISSION --connect URL --pose-source mocap:udpin:127.0.0.1:PORT --forward-mocap
@@ -114,7 +114,7 @@ def _free_udp_port() -> int:
 
 @dataclass
 class Bridge:
-    """A running ``flight mocap-bridge`` process and where its output goes."""
+    """A running ``sim-mocap-bridge`` process and where its output goes."""
 
     proc: subprocess.Popen[bytes]
     log: Path
@@ -129,10 +129,10 @@ class Bridge:
 @contextlib.contextmanager
 def mocap_bridge(running: RunningFirmware, mission: Mission, port: int, log: Path,
                  timeout_s: float) -> Iterator[Bridge]:
-    """``flight mocap-bridge`` for ``running`` with ``mission``'s mocap model, sending to ``port``;
+    """``sim-mocap-bridge`` for ``running`` with ``mission``'s mocap model, sending to ``port``;
     stopped (SIGTERM, then SIGKILL of its session) on leaving, whatever happened."""
     m = mission.emulator.mocap
-    args: list[str] = [sys.executable, "-m", "flight", "mocap-bridge", "--autopilot", running.firmware.name,
+    args: list[str] = [sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", running.firmware.name,
                        "--instance", str(running.instance), "--to", f"udpout:127.0.0.1:{port}",
                        "--rate", repr(m.rate_hz), "--noise", repr(m.position_noise_m),
                        "--attitude-noise", repr(m.attitude_noise_rad), "--latency", repr(m.latency_s),

@@ -12,14 +12,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from flight.files import bundled_vehicle_names, load_vehicle
 from flight.mission import check_flight_volume, load_mission
-from flight.vehicle import (
-    GRAVITY_M_S2,
-    VehicleProfile,
-    bundled_vehicle_names,
-    load_vehicle,
-    vehicle_from_mapping,
-)
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile, vehicle_from_mapping
 
 VEHICLES = Path(__file__).resolve().parents[2] / "flight" / "vehicles"
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

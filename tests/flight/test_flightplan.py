@@ -16,10 +16,10 @@ import pytest
 import yaml
 
 from flight.errors import InfeasibleTrajectory, PlanningError
+from flight.files import load_world
 from flight.flightplan import make_flight_plan
 from flight.mission import FilterSpec, load_mission
-from flight.timing import check_feasibility
-from flight.world import load_world
+from flight.trajectory.timing import check_feasibility
 from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

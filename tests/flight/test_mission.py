@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 import yaml
 
-from flight.control import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains
+from flight.control.controllers import SEED_HARDWARE_GAINS, SEED_SIMULATION_GAINS, Gains
 from flight.errors import ConfigError
 from flight.mission import load_mission
 
@@ -483,8 +483,8 @@ def test_that_yaw_may_be_negative_but_must_be_finite(tmp_path: Path) -> None:
 
 def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows_vehicle_overrides(tmp_path: Path) -> None:
     # Fixture: a mission that names no gains of its own
+    from flight.files import load_vehicle
     from flight.mission import vehicle_controller
-    from flight.vehicle import load_vehicle
 
     path = tmp_path / "m.yaml"
     path.write_text("vehicle: nano\ncontroller: vehicle\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n", encoding="utf-8")
@@ -502,7 +502,7 @@ def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows
 
 
 def test_that_explicit_gains_stay_when_another_vehicle_is_flown(tmp_path: Path) -> None:
-    from flight.vehicle import load_vehicle
+    from flight.files import load_vehicle
 
     path = tmp_path / "m.yaml"
     path.write_text("controller: {kind: pd, gains: seed_simulation}\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n",

@@ -13,14 +13,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from flight.errors import ConfigError
-from flight.vehicle import (
-    GRAVITY_M_S2,
-    VehicleLimits,
-    VehicleProfile,
-    bundled_vehicle_names,
-    load_vehicle,
-    vehicle_from_mapping,
-)
+from flight.files import bundled_vehicle_names, load_vehicle
+from flight.vehicle import GRAVITY_M_S2, VehicleLimits, VehicleProfile, vehicle_from_mapping
 
 NANO_FILE = Path(__file__).resolve().parents[2] / "flight" / "vehicles" / "nano.yaml"
 

@@ -22,8 +22,8 @@ from flight.errors import ConfigError
 from flight.flightplan import make_flight_plan
 from flight.frames import quaternion_from_euler
 from flight.mission import load_mission
-from flight.offboard import FLAG_COASTING, SAMPLE_COLUMNS, FlightResult
-from flight.viewer import (
+from flight.offboard.machine import FLAG_COASTING, SAMPLE_COLUMNS, FlightResult
+from flight.viewer.recording import (
     TIMELINE,
     FlightRecorder,
     RerunSink,

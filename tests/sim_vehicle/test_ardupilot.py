@@ -9,8 +9,8 @@ import math
 
 import pytest
 
+from flight.files import load_vehicle
 from flight.frames import quaternion_from_euler
-from flight.vehicle import load_vehicle
 from sim_vehicle.ardupilot import GUIDED, GUIDED_NOGPS, LAND, STABILIZE, ArduCopterAutopilot
 from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from flight.files import load_vehicle
 from flight.frames import euler_from_quaternion, quaternion_from_euler, rotate_vector
-from flight.vehicle import GRAVITY_M_S2, VehicleProfile, load_vehicle
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.attitude import AttitudeGains, axis_gains, rate_setpoint
 from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
 

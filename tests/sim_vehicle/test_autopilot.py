@@ -11,8 +11,9 @@ import math
 
 import pytest
 
+from flight.files import load_vehicle
 from flight.frames import euler_from_quaternion, quaternion_from_euler
-from flight.vehicle import GRAVITY_M_S2, VehicleProfile, load_vehicle
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
 

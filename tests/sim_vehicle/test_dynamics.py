@@ -13,8 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flight.files import load_vehicle
 from flight.frames import euler_from_quaternion, quaternion_from_euler, rotate_vector
-from flight.vehicle import GRAVITY_M_S2, VehicleProfile, load_vehicle
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
 from sim_vehicle.motors import body_torque, mix
 

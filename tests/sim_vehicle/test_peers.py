@@ -12,8 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flight.errors import LinkTimeout
-from flight.transport import UdpTransport
-from flight.vehicle import load_vehicle
+from flight.files import load_vehicle
+from flight.mavlink.transport import UdpTransport
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import MAX_PEERS, EmulatorConfig, EmulatorServer
 

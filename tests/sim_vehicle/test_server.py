@@ -1,7 +1,7 @@
 """The emulator server's packets: the tuple fast path against pymavlink, in and out.
 
 The server packs its per-tick packets (mocap pose, TIMESYNC, the default
-telemetry streams) through :class:`flight.wire.FrameCodec` and unpacks the
+telemetry streams) through :class:`flight.mavlink.wire.FrameCodec` and unpacks the
 peer's SET_ATTITUDE_TARGET and TIMESYNC the same way; pymavlink stays the
 fallback (signing, every other message).  These tests fly the same scripted
 lockstep session with and without the fast path and require the same bytes
@@ -20,8 +20,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flight.errors import LinkTimeout
-from flight.vehicle import load_vehicle
-from flight.wire import FrameCodec
+from flight.files import load_vehicle
+from flight.mavlink.wire import FrameCodec
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, EmulatorStats
 

@@ -1,0 +1,283 @@
+"""Position controllers: from a state estimate and a setpoint to an attitude command.
+
+Two controllers share one interface (:class:`Controller`): the seed's
+linearized PD law, kept exact for reproducing its tables, and
+:class:`GeometricController`, which realises the same commanded acceleration
+without the small-angle approximation and adds integral action.
+
+:class:`PDController` is the seed report's law, exactly:
+
+* eq. (2)  ``a_c = a_des + k_d (v_des - v) + k_p (x_des - x)``, per axis;
+* eq. (3)  ``F = m (g + a_c,z)`` in newtons (the report's ``/1000g`` converted
+  to the KMel's grams; the mapping to normalized thrust is the vehicle
+  profile's thrust curve, applied at the MAVLink boundary);
+* eq. (7)  ``phi_des = (a_c,x sin(psi) - a_c,y cos(psi)) / g`` and
+  ``theta_des = (a_c,x cos(psi) + a_c,y sin(psi)) / g`` with the *measured*
+  yaw ``psi``;  the commanded yaw is the setpoint's ``psi_des``.
+
+The small-angle law is kept exact so the seed's numbers can be reproduced; the
+only additions are safety clamps (tilt, thrust), reported in the command so
+the log shows when they bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from flight.control.estimation import EstimatedState
+from flight.frames import Vector3
+from flight.trajectory.polynomials import Setpoint
+from flight.vehicle import GRAVITY_M_S2
+
+__all__ = [
+    "SEED_HARDWARE_GAINS",
+    "SEED_SIMULATION_GAINS",
+    "AttitudeCommand",
+    "Controller",
+    "Gains",
+    "GeometricController",
+    "IntegralGains",
+    "PDController",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Gains:
+    """Per-axis (x, y, z) PD gains of eq. (2): ``kp`` in 1/s^2, ``kd`` in 1/s."""
+
+    kp: Vector3
+    kd: Vector3
+
+
+SEED_HARDWARE_GAINS = Gains(kp=(11.0, 11.0, 11.0), kd=(6.0, 6.0, 6.0))
+"""Table III, quadrotor row: the gains the seed flew the real vehicle with."""
+SEED_SIMULATION_GAINS = Gains(kp=(22.0, 22.0, 200.0), kd=(10.0, 10.0, 50.0))
+"""Table III, simulation row: found too stiff for the real vehicle."""
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeCommand:
+    """Output of a position controller (ENU world, FLU body).
+
+    Attributes
+    ----------
+    thrust_n:
+        Collective thrust, N (after clamping to [0, max_thrust_n]).
+    roll_rad, pitch_rad, yaw_rad:
+        Desired attitude, Z-Y-X Euler angles in ENU/FLU, rad.
+    saturated:
+        Whether a tilt or thrust clamp changed the raw law's output.
+    acceleration_m_s2:
+        The commanded acceleration ``a_c`` behind it (ENU, before clamps); the
+        offboard loop dead-reckons with it through pose dropouts.
+    """
+
+    thrust_n: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    saturated: bool = False
+    acceleration_m_s2: Vector3 = field(default=(0.0, 0.0, 0.0), compare=False)
+
+
+class Controller(Protocol):
+    """What the offboard loop needs of a position controller."""
+
+    def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
+        """The acceleration the controller asks for now, ENU, m/s^2."""
+
+    def update(self, state: EstimatedState, reference: Setpoint) -> AttitudeCommand:
+        """One control step."""
+
+
+class PDController:
+    """The seed's linearized PD position controller, eqs. (2), (3), (7).
+
+    Parameters
+    ----------
+    gains:
+        ``kp`` and ``kd`` per axis.
+    mass_kg:
+        The mass the controller *believes* (the seed had no scale).
+    max_thrust_n:
+        Upper thrust clamp, N.
+    max_tilt_rad:
+        Roll and pitch are each clamped to ``[-max_tilt_rad, max_tilt_rad]``.
+    bias_compensation:
+        Subtract the estimator's learned acceleration bias
+        (:attr:`EstimatedState.bias_m_s2`) from ``a_c``: a disturbance observer
+        that cancels what the thrust model misses (the hover thrust an
+        autopilot reports wrongly, a payload, drag).  Off: the seed's law exactly.
+    """
+
+    def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
+                 bias_compensation: bool = False) -> None:
+        if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
+            raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
+        self.gains = gains
+        self.mass_kg = mass_kg
+        self.max_thrust_n = max_thrust_n
+        self.max_tilt_rad = max_tilt_rad
+        self.bias_compensation = bias_compensation
+
+    def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
+        """Eq. (2): commanded acceleration ``a_c`` in the ENU world, m/s^2 (less the learned bias
+        with ``bias_compensation``)."""
+        kp, kd = self.gains.kp, self.gains.kd
+        x, v = state.position_m, state.velocity_m_s
+        xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
+        b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
+        return (
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) - b[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) - b[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) - b[2],
+        )
+
+    def update(self, state: EstimatedState, reference: Setpoint) -> AttitudeCommand:
+        """One control step: eqs. (2), (3) and (7), then the safety clamps."""
+        g = GRAVITY_M_S2
+        acx, acy, acz = self.commanded_acceleration(state, reference)
+        psi = state.yaw_rad
+        s, c = math.sin(psi), math.cos(psi)
+        thrust = self.mass_kg * (g + acz)
+        roll = (acx * s - acy * c) / g
+        pitch = (acx * c + acy * s) / g
+        lim = self.max_tilt_rad
+        clamped_roll = min(max(roll, -lim), lim)
+        clamped_pitch = min(max(pitch, -lim), lim)
+        clamped_thrust = min(max(thrust, 0.0), self.max_thrust_n)
+        saturated = clamped_roll != roll or clamped_pitch != pitch or clamped_thrust != thrust
+        return AttitudeCommand(clamped_thrust, clamped_roll, clamped_pitch, reference.yaw_rad, saturated, (acx, acy, acz))
+
+
+@dataclass(frozen=True, slots=True)
+class IntegralGains:
+    """Per-axis integral gain ``ki`` (1/s^3) and the largest acceleration (m/s^2) the integral may add."""
+
+    ki: Vector3 = (0.0, 0.0, 4.0)
+    limit_m_s2: float = 2.0
+
+
+class GeometricController:
+    """A nonlinear (geometric) position controller with integral action.
+
+    Improves on the seed's two admitted weaknesses:
+
+    * *the linearized law on sharp turns*: the commanded acceleration ``a_c`` of
+      eq. (2) (plus the integral) is realised exactly, not to first order: the
+      thrust vector is ``f = m (a_c + g e_z)``, the desired body z axis is
+      ``f / |f|``, the heading comes from the yaw setpoint (Lee, Leok and
+      McClamroch 2010; Mellinger and Kumar 2011; PX4's ``bodyzToAttitude``
+      construction, which keeps the Z-Y-X yaw equal to the setpoint), and the
+      thrust magnitude is
+      ``f`` projected on the vehicle's *measured* body z axis, so no thrust is
+      wasted while the attitude loop catches up;
+    * *the unknown mass and the steady-state z error*: an integral of the
+      position error (clamped, anti-windup) absorbs a wrong believed mass,
+      which the seed blamed for its z errors.
+
+    Tilt is limited by shrinking the horizontal part of ``f``, keeping the
+    vertical part (altitude has priority over position, as in PX4).
+    ``bias_compensation`` works as in :class:`PDController`.
+    """
+
+    def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
+                 integral: IntegralGains | None = None, bias_compensation: bool = False) -> None:
+        if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
+            raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
+        self.gains = gains
+        self.bias_compensation = bias_compensation
+        self.integral_gains = integral or IntegralGains()
+        self.mass_kg = mass_kg
+        self.max_thrust_n = max_thrust_n
+        self.max_tilt_rad = max_tilt_rad
+        self._integral = [0.0, 0.0, 0.0]
+        self._last_time_s: float | None = None
+
+    def reset(self) -> None:
+        """Forget the integral (a new flight)."""
+        self._integral = [0.0, 0.0, 0.0]
+        self._last_time_s = None
+
+    @property
+    def integral_m_s2(self) -> Vector3:
+        """The acceleration the integral currently adds, m/s^2 (ENU)."""
+        ki = self.integral_gains.ki
+        i = self._integral
+        return (ki[0] * i[0], ki[1] * i[1], ki[2] * i[2])
+
+    def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
+        """Eq. (2) plus the integral term, ENU, m/s^2 (does not advance the integral)."""
+        kp, kd = self.gains.kp, self.gains.kd
+        x, v = state.position_m, state.velocity_m_s
+        xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
+        ia = self.integral_m_s2
+        b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
+        return (
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) + ia[0] - b[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) + ia[1] - b[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) + ia[2] - b[2],
+        )
+
+    def _advance_integral(self, state: EstimatedState, reference: Setpoint) -> None:
+        t = state.time_s
+        last, self._last_time_s = self._last_time_s, t
+        if last is None or not 0.0 < t - last < 0.1:
+            return  # first tick, or a gap: integrate nothing across it
+        dt = t - last
+        ki, limit = self.integral_gains.ki, self.integral_gains.limit_m_s2
+        for axis in range(3):
+            if ki[axis] <= 0.0:
+                continue
+            error = reference.position_m[axis] - state.position_m[axis]
+            bound = limit / ki[axis]
+            self._integral[axis] = min(max(self._integral[axis] + error * dt, -bound), bound)
+
+    def update(self, state: EstimatedState, reference: Setpoint) -> AttitudeCommand:
+        """One control step; advances the integral by the time since the last call."""
+        self._advance_integral(state, reference)
+        g, m = GRAVITY_M_S2, self.mass_kg
+        acx, acy, acz = self.commanded_acceleration(state, reference)
+        fz = m * (g + acz)
+        saturated = False
+        if fz < 0.05 * m * g:
+            fz, saturated = 0.05 * m * g, True  # never ask to be pulled down: keep the axis defined
+        fx, fy = m * acx, m * acy
+        horizontal = math.hypot(fx, fy)
+        max_horizontal = fz * math.tan(self.max_tilt_rad)
+        if horizontal > max_horizontal:
+            scale = max_horizontal / horizontal
+            fx, fy, saturated = fx * scale, fy * scale, True
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        b3 = (fx / norm, fy / norm, fz / norm)
+        psi = reference.yaw_rad
+        # PX4's bodyzToAttitude: body x is perpendicular to the heading's y axis,
+        # so the Z-Y-X yaw of the result is exactly the setpoint's yaw.
+        y_c = (-math.sin(psi), math.cos(psi), 0.0)
+        b1 = _normalized(_cross(y_c, b3))
+        b2 = _cross(b3, b1)
+        # Z-Y-X Euler angles of R = [b1 b2 b3] (columns).
+        pitch = math.asin(max(-1.0, min(1.0, -b1[2])))
+        roll = math.atan2(b2[2], b3[2])
+        yaw = math.atan2(b1[1], b1[0])
+        # Thrust along the body z axis the vehicle actually has now.
+        z_body = _body_z(state)
+        thrust = fx * z_body[0] + fy * z_body[1] + fz * z_body[2]
+        clamped = min(max(thrust, 0.0), self.max_thrust_n)
+        return AttitudeCommand(clamped, roll, pitch, yaw, saturated or clamped != thrust, (acx, acy, acz))
+
+
+def _cross(a: Vector3, b: Vector3) -> Vector3:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _normalized(v: Vector3) -> Vector3:
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return (v[0] / n, v[1] / n, v[2] / n)
+
+
+def _body_z(state: EstimatedState) -> Vector3:
+    w, x, y, z = state.attitude
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))

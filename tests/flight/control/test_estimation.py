@@ -1,0 +1,303 @@
+"""The mocap pose estimator against known truths.
+
+With no bias state (``CV``) the filter is the plain constant-velocity Kalman
+filter, whose noise bound is not taken from the estimator: the steady-state
+error for a truth without acceleration, fed white position noise only, is the
+solution of a discrete Lyapunov equation with the steady-state gain of the
+discrete Riccati equation, both solved here by scipy.  The default tuning
+(with an acceleration input and a learned bias) is checked against truths
+with acceleration, and against that bound.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from flight.control.estimation import EstimatorConfig, PoseEstimator
+from flight.frames import quaternion_from_euler
+
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+DT = 0.01  # 100 Hz mocap
+NOISE_M = 0.003
+VELOCITY = np.array([0.5, -0.3, 0.2])
+START = np.array([0.2, -0.1, 1.0])
+CV = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0, initial_bias_m_s2=0.0)
+"""The constant-velocity special case: no input, no bias."""
+
+
+def steady_state_error_std(dt: float, sigma_r: float, sigma_a: float, sigma_true: float | None = None) -> tuple[float, float]:
+    """Std of the position and velocity error at steady state, for a truth without acceleration.
+
+    The gain is that of a filter tuned for ``sigma_r`` and ``sigma_a``; the measurements
+    carry white noise of ``sigma_true`` (default ``sigma_r``).
+    """
+    noise = sigma_r if sigma_true is None else sigma_true
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    h = np.array([[1.0, 0.0]])
+    q = sigma_a**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+    r = np.array([[sigma_r**2]])
+    prior = scipy.linalg.solve_discrete_are(f.T, h.T, q, r)
+    gain = prior @ h.T / (h @ prior @ h.T + r)
+    a = (np.eye(2) - gain @ h) @ f
+    x = scipy.linalg.solve_discrete_lyapunov(a, gain @ gain.T * noise**2)
+    return math.sqrt(x[0, 0]), math.sqrt(x[1, 1])
+
+
+def default_bounds() -> tuple[float, float]:
+    """The steady-state error std of the CV tuning at 100 Hz with NOISE_M noise."""
+    cfg = CV
+    return steady_state_error_std(DT, cfg.measurement_noise_m, cfg.acceleration_noise_m_s2, NOISE_M)
+
+
+def truth(t: float) -> np.ndarray:
+    return START + VELOCITY * t
+
+
+def feed(estimator: PoseEstimator, times: np.ndarray, rng: np.random.Generator | None) -> None:
+    for t in times:
+        noise = rng.normal(0.0, NOISE_M, 3) if rng is not None else np.zeros(3)
+        estimator.update(float(t), float(t), tuple(truth(t) + noise), LEVEL)
+
+
+@pytest.mark.parametrize("acceleration_noise_m_s2", [8.0, 2.0])
+def test_that_a_constant_velocity_is_recovered_within_the_steady_state_bound(acceleration_noise_m_s2: float) -> None:
+    # Fixture: 3 s of 100 Hz poses with 3 mm white noise, seeded; at sigma_a = 8 the
+    # closed form gives about 2.0 mm and 66 mm/s, at sigma_a = 2 about 1.6 mm and 28 mm/s
+    rng = np.random.default_rng(20240611)
+    estimator = PoseEstimator(EstimatorConfig(measurement_noise_m=NOISE_M, acceleration_noise_m_s2=acceleration_noise_m_s2,
+                                              bias_noise_m_s2_per_sqrt_s=0.0, initial_bias_m_s2=0.0))
+    pos_std, vel_std = steady_state_error_std(DT, NOISE_M, acceleration_noise_m_s2)
+    velocity_errors = []
+    position_errors = []
+
+    # Test
+    for k in range(301):
+        t = k * DT
+        estimator.update(t, t, tuple(truth(t) + rng.normal(0.0, NOISE_M, 3)), LEVEL)
+        if t >= 1.0:  # past the start-up transient
+            est = estimator.estimate(t)
+            velocity_errors.append(np.array(est.velocity_m_s) - VELOCITY)
+            position_errors.append(np.array(est.position_m) - truth(t))
+    verr = np.array(velocity_errors)
+    perr = np.array(position_errors)
+
+    # Assert: unbiased, with the spread the closed form predicts, and no outlier beyond 4 sigma
+    assert np.all(np.abs(verr.mean(axis=0)) < 0.5 * vel_std)
+    assert np.all(np.abs(verr.std(axis=0) / vel_std - 1.0) < 0.35)
+    assert np.all(np.abs(verr) < 4.0 * vel_std)
+    assert np.all(np.abs(perr) < 4.0 * pos_std)
+
+
+def test_that_irregular_sample_intervals_still_give_the_velocity() -> None:
+    # Fixture: intervals drawn from 5..15 ms, the same noise
+    rng = np.random.default_rng(7)
+    times = np.cumsum(rng.uniform(0.005, 0.015, 400))
+    estimator = PoseEstimator(CV)
+
+    # Test
+    feed(estimator, times, rng)
+    est = estimator.estimate(float(times[-1]))
+
+    # Assert: within 4 sigma of the 10 ms steady state (the mean interval)
+    _, vel_std = default_bounds()
+    np.testing.assert_array_less(np.abs(np.array(est.velocity_m_s) - VELOCITY), 4.0 * vel_std)
+
+
+def test_that_noise_free_poses_converge_to_the_exact_velocity() -> None:
+    # Fixture
+    estimator = PoseEstimator(CV)
+
+    # Test
+    feed(estimator, np.arange(0.0, 3.0, DT), None)
+    est = estimator.estimate(2.99)
+
+    # Assert
+    np.testing.assert_allclose(est.velocity_m_s, VELOCITY, atol=1e-6)
+    np.testing.assert_allclose(est.position_m, truth(2.99), atol=1e-8)
+
+
+def test_that_the_estimate_coasts_on_the_velocity_through_a_gap() -> None:
+    # Fixture: noise-free poses until t = 2 s, then nothing
+    estimator = PoseEstimator(CV)
+    feed(estimator, np.arange(0.0, 2.0 + DT / 2, DT), None)
+
+    # Test: ask 0.25 s after the last pose arrived
+    est = estimator.estimate(2.25)
+
+    # Assert: the truth's own extrapolation, and the age of the last pose
+    np.testing.assert_allclose(est.position_m, truth(2.25), atol=1e-6)
+    np.testing.assert_allclose(est.velocity_m_s, VELOCITY, atol=1e-6)
+    assert est.age_s == pytest.approx(0.25)
+    assert est.time_s == 2.25
+
+
+def test_that_tracking_resumes_after_a_dropout() -> None:
+    # Fixture: noisy poses with a 0.4 s hole from 1.5 s to 1.9 s
+    rng = np.random.default_rng(3)
+    times = np.arange(0.0, 3.0, DT)
+    times = times[(times < 1.5) | (times > 1.9)]
+    estimator = PoseEstimator(CV)
+
+    # Test
+    feed(estimator, times, rng)
+    est = estimator.estimate(float(times[-1]))
+
+    # Assert
+    _, vel_std = default_bounds()
+    np.testing.assert_array_less(np.abs(np.array(est.velocity_m_s) - VELOCITY), 4.0 * vel_std)
+
+
+def test_that_age_is_measured_from_arrival_on_the_offboard_clock() -> None:
+    # Fixture: captures stamped on a vehicle clock 1000 s ahead, arriving 10 ms late
+    estimator = PoseEstimator(CV)
+    for k in range(200):
+        t = k * DT
+        estimator.update(1000.0 + t, t + 0.010, tuple(truth(t)), LEVEL)
+
+    # Test
+    est = estimator.estimate(2.0)
+    early = estimator.estimate(1.0)
+
+    # Assert: last arrival at 1.99 + 0.01 = 2.0 s; an earlier query never coasts backwards
+    assert estimator.last_receive_s == pytest.approx(2.0)
+    assert est.age_s == pytest.approx(0.0, abs=1e-12)
+    assert early.age_s == 0.0
+    np.testing.assert_allclose(est.velocity_m_s, VELOCITY, atol=1e-6)
+
+
+@pytest.mark.parametrize("capture_offset_s", [0.0, -0.05])
+def test_that_duplicate_and_stale_capture_times_are_ignored(capture_offset_s: float) -> None:
+    # Fixture: a settled noise-free track whose last capture is at t = 1.0 s
+    estimator = PoseEstimator(CV)
+    feed(estimator, np.arange(0.0, 1.0 + DT / 2, DT), None)
+    before = estimator.estimate(1.0)
+
+    # Test: a pose 5 m away, re-stamped with the last capture time (or an older one),
+    # arriving later with another attitude
+    estimator.update(1.0 + capture_offset_s, 1.5, (5.0, 5.0, 5.0), quaternion_from_euler(0.0, 0.0, 1.0))
+    after = estimator.estimate(1.0)
+
+    # Assert: nothing moved, not even the arrival time or the yaw
+    assert after == before
+    assert estimator.last_receive_s == pytest.approx(1.0)
+
+
+def test_that_the_first_pose_sets_position_attitude_and_yaw() -> None:
+    # Fixture: yaw 30 deg ENU
+    q = quaternion_from_euler(0.0, 0.0, math.radians(30.0))
+    estimator = PoseEstimator(EstimatorConfig(measurement_noise_m=0.004))
+
+    # Test
+    estimator.update(12.0, 3.0, (1.0, 2.0, 0.5), q)
+    est = estimator.estimate(3.0)
+
+    # Assert: the filter starts on the measurement, at rest, with the measurement's std
+    assert est.position_m == (1.0, 2.0, 0.5)
+    assert est.velocity_m_s == (0.0, 0.0, 0.0)
+    assert est.attitude == q
+    assert est.yaw_rad == pytest.approx(math.radians(30.0))
+    assert estimator.position_std_m() == pytest.approx(0.004)
+
+
+def test_that_asking_before_any_pose_raises() -> None:
+    # Fixture
+    estimator = PoseEstimator()
+
+    # Test / Assert
+    assert estimator.initialized is False
+    assert estimator.position_std_m() == math.inf
+    with pytest.raises(RuntimeError, match="no pose"):
+        estimator.estimate(0.0)
+
+
+def _accelerating(t: float, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity of a truth starting at START with VELOCITY under constant acceleration ``a``."""
+    return START + VELOCITY * t + 0.5 * a * t * t, VELOCITY + a * t
+
+
+def steady_state_error_std_with_bias(dt: float, cfg: EstimatorConfig, sigma_true: float) -> tuple[float, float]:
+    """Std of the position and velocity error at steady state of the (p, v, b) filter tuned by ``cfg``.
+
+    For a truth whose acceleration the input gives exactly (no bias, no process
+    noise), measured with white noise of ``sigma_true``: the same Riccati and
+    Lyapunov solution as the CV case, on the three-state model.
+    """
+    h2 = dt * dt / 2
+    f = np.array([[1.0, dt, h2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    g = np.array([[h2], [dt], [0.0]])
+    q = cfg.acceleration_noise_m_s2**2 * (g @ g.T) + np.diag([0.0, 0.0, cfg.bias_noise_m_s2_per_sqrt_s**2 * dt])
+    h = np.array([[1.0, 0.0, 0.0]])
+    r = np.array([[cfg.measurement_noise_m**2]])
+    prior = scipy.linalg.solve_discrete_are(f.T, h.T, q, r)
+    gain = prior @ h.T / (h @ prior @ h.T + r)
+    a = (np.eye(3) - gain @ h) @ f
+    x = scipy.linalg.solve_discrete_lyapunov(a, gain @ gain.T * sigma_true**2)
+    return math.sqrt(x[0, 0]), math.sqrt(x[1, 1])
+
+
+def test_that_with_the_acceleration_as_input_the_velocity_is_unbiased_and_quieter_than_the_cv_filters() -> None:
+    # Fixture: 10 s of 100 Hz poses with 3 mm noise on a truth accelerating at up to
+    # 1.5 m/s^2 (the CV filter's assumption is broken; the default filter is told the
+    # acceleration), judged after the start-up transient.
+    a = np.array([1.5, -1.0, 0.5])
+    rng = np.random.default_rng(11)
+    with_input, plain = PoseEstimator(), PoseEstimator(CV)
+    errors: dict[str, list[np.ndarray]] = {"input": [], "cv": []}
+    # Test
+    for k in range(1001):
+        t = k * DT
+        p, v = _accelerating(t, a)
+        z = tuple(p + rng.normal(0.0, NOISE_M, 3))
+        with_input.update(t, t, z, LEVEL, tuple(a))  # type: ignore[arg-type]
+        plain.update(t, t, z, LEVEL)
+        if t >= 5.0:
+            errors["input"].append(np.array(with_input.estimate(t).velocity_m_s) - v)
+            errors["cv"].append(np.array(plain.estimate(t).velocity_m_s) - v)
+    ours, cv = np.array(errors["input"]), np.array(errors["cv"])
+    _, vel_std = steady_state_error_std_with_bias(DT, EstimatorConfig(), NOISE_M)
+    _, cv_std = default_bounds()
+    # Assert: about 0.4 of the CV filter's spread, as the closed form says, and unbiased
+    # where the CV filter lags the acceleration by tens of mm/s
+    assert vel_std < 0.5 * cv_std
+    assert np.all(np.abs(ours.std(axis=0) / vel_std - 1.0) < 0.35)
+    assert np.all(np.abs(ours.mean(axis=0)) < 0.2 * vel_std)
+    assert np.all(np.abs(cv.mean(axis=0)) > 0.02)
+
+
+def test_that_an_acceleration_the_input_misses_is_learned_as_the_bias() -> None:
+    # Fixture: the input says hover (zero) while the truth accelerates at 0.8 m/s^2 up
+    # (an unknown mass 8 % lighter than believed); noise-free poses.
+    a = np.array([0.0, 0.0, 0.8])
+    estimator = PoseEstimator()
+    # Test
+    for k in range(1001):
+        t = k * DT
+        estimator.update(t, t, tuple(_accelerating(t, a)[0]), LEVEL)
+    p, v = _accelerating(10.0, a)
+    est = estimator.estimate(10.0)
+    # Assert: the bias is the missed acceleration, and the velocity follows the truth
+    np.testing.assert_allclose(estimator.acceleration_bias_m_s2, a, atol=0.02)
+    np.testing.assert_allclose(est.velocity_m_s, v, atol=0.005)
+    np.testing.assert_allclose(est.position_m, p, atol=1e-4)
+
+
+def test_that_a_dropout_is_dead_reckoned_on_the_input_plus_the_learned_bias() -> None:
+    # Fixture: a truth at 1 m/s^2 sideways whose input is 0.8 m/s^2: the filter learns
+    # the missing 0.2; then poses stop.
+    a = np.array([1.0, 0.0, 0.0])
+    told = (0.8, 0.0, 0.0)
+    estimator = PoseEstimator()
+    for k in range(1001):
+        t = k * DT
+        estimator.update(t, t, tuple(_accelerating(t, a)[0]), LEVEL, told)
+    # Test: 0.3 s into the dropout
+    est = estimator.estimate(10.3, told)
+    # Assert: within a millimetre of the truth; constant velocity would be 45 mm off
+    p, v = _accelerating(10.3, a)
+    np.testing.assert_allclose(est.position_m, p, atol=1e-3)
+    np.testing.assert_allclose(est.velocity_m_s, v, atol=0.01)
+    assert est.age_s == pytest.approx(0.3)
