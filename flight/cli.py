@@ -287,7 +287,7 @@ def _fly(args: argparse.Namespace) -> int:
 
 def _rerun_sinks(args: argparse.Namespace, name: str) -> list[Any]:
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight.viewer import recording as viewer  # rerun loads only when asked for
+        from flight import viewer  # rerun loads only when asked for
 
         return viewer.sinks_from_args(args, name)
     return []
@@ -311,7 +311,7 @@ def _report(args: argparse.Namespace) -> int:
             raise ConfigError(str(path), "", f"not valid JSON ({exc.msg})", "give a run directory written by 'flight fly'") from exc
         runs.append((summary.get("mission", run_dir.name), _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight.viewer import recording as viewer
+        from flight import viewer
 
         viewer.replay_from_args(args, args.run_dirs)
     if args.json:
@@ -352,7 +352,7 @@ def _plan(args: argparse.Namespace) -> int:
     plan = make_flight_plan(mission, planner=args.planner)
     doc = plan.to_json(mission, args.samples)
     if args.viewer or args.rerun_connect or args.rerun_save:
-        from flight.viewer import recording as viewer
+        from flight import viewer
 
         viewer.show_plan_from_args(args, mission, plan)
     if args.json:
