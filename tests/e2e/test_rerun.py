@@ -28,8 +28,9 @@ from rerun.chunk import RrdReader
 
 from flight.cli import main
 from flight.errors import ConfigError
-from flight.offboard.machine import SAMPLE_COLUMNS
-from flight.viewer.recording import TIMELINE, ViewerProcess
+from flight.offboard.result import SAMPLE_COLUMNS
+from flight.viewer.process import ViewerProcess
+from flight.viewer.schema import TIMELINE
 
 TEMPORAL = [f"/{kind}/{axis}" for kind in ("position", "velocity") for axis in "xyz"] + [
     "/position_error", "/command/thrust_n", "/command/thrust_norm", "/command/attitude_rad",

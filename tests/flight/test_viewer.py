@@ -22,22 +22,14 @@ from flight.errors import ConfigError
 from flight.flightplan import make_flight_plan
 from flight.frames import quaternion_from_euler
 from flight.mission import load_mission
-from flight.offboard.machine import FLAG_COASTING, SAMPLE_COLUMNS, FlightResult
-from flight.viewer.recording import (
-    TIMELINE,
-    FlightRecorder,
-    RerunSink,
-    RerunTargets,
-    body_quaternions_xyzw,
-    close_recording,
-    flight_blueprint,
-    follow_newest,
-    open_recording,
-    plan_blueprint,
-    targets_from_args,
-    viewer_environment,
-    viewer_executable,
-)
+from flight.offboard.result import FLAG_COASTING, SAMPLE_COLUMNS, FlightResult
+from flight.viewer.layout import flight_blueprint, plan_blueprint
+from flight.viewer.options import targets_from_args
+from flight.viewer.process import viewer_environment, viewer_executable
+from flight.viewer.recorder import FlightRecorder, body_quaternions_xyzw
+from flight.viewer.schema import TIMELINE
+from flight.viewer.sink import RerunSink
+from flight.viewer.stream import RerunTargets, close_recording, follow_newest, open_recording
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
 _COL = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
