@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
-from flight.offboard.machine import SAMPLE_COLUMNS
+from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runner import RunOptions, fly
 from sim_vehicle.truth import pair_with_ticks, true_states
 

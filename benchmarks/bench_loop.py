@@ -15,7 +15,7 @@ Run:  python benchmarks/bench_loop.py        (about two minutes; not part of the
 * Latency: real-time mode at 200 Hz, time from the pose datagram's arrival to
   the command datagram's send, median and p99.  Reference, same run: the same
   measure for a bare echo that parses the pose and packs a command.
-* With Rerun attached: the same flights with :class:`flight.viewer.recording.RerunSink`
+* With Rerun attached: the same flights with :class:`flight.viewer.sink.RerunSink`
   recording to an .rrd file (what ``--rerun-save`` does; streaming to a viewer
   costs the flight the same encoding work), and a 60 s hover recorded in lockstep.
   Those rows pool three bare and three Rerun flights, alternated.
@@ -40,14 +40,9 @@ sys.path.insert(0, str(ROOT))
 
 from flight.mission import load_mission
 from flight.runner import Handoff, RunOptions, fly, lockstep_handoff
-from flight.viewer.recording import (
-    LOCKSTEP_PERIOD_S,
-    REALTIME_PERIOD_S,
-    RerunSink,
-    RerunTargets,
-    flight_blueprint,
-    open_recording,
-)
+from flight.viewer.layout import flight_blueprint
+from flight.viewer.sink import LOCKSTEP_PERIOD_S, REALTIME_PERIOD_S, RerunSink
+from flight.viewer.stream import RerunTargets, open_recording
 
 
 def _mission_at(name: str, rate_hz: float):  # type: ignore[no-untyped-def]

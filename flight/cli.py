@@ -27,7 +27,8 @@ from flight.flightplan import FlightPlan, make_flight_plan
 from flight.mavlink.signing import load_signing_key
 from flight.metrics import format_tables
 from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
-from flight.offboard.machine import OffboardFlight, Phase
+from flight.offboard.machine import OffboardFlight
+from flight.offboard.result import Phase
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
 
 __all__ = ["build_parser", "main"]
@@ -111,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_rerun_options(parser: argparse.ArgumentParser) -> None:
-    """``--viewer``, ``--rerun-connect URL``, ``--rerun-save FILE.rrd`` (see :mod:`flight.viewer.recording`)."""
+    """``--viewer``, ``--rerun-connect URL``, ``--rerun-save FILE.rrd`` (see :mod:`flight.viewer`)."""
     group = parser.add_argument_group("Rerun viewer (any combination)")
     group.add_argument("--viewer", action="store_true", help="start a local Rerun viewer and stream to it")
     group.add_argument("--rerun-connect", metavar="URL", default=None,

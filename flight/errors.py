@@ -1,7 +1,7 @@
 """Errors raised by the flight stack.
 
 Expected outcomes (a mission that completed, landed on a failsafe, was
-interrupted) are *returned* as :class:`flight.offboard.machine.Outcome`; faults are
+interrupted) are *returned* as :class:`flight.offboard.result.Outcome`; faults are
 raised.  The hierarchy::
 
     FlightError

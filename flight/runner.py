@@ -39,14 +39,9 @@ from flight.mavlink.transport import BUSY_POLL_AVAILABLE, Transport, UdpTranspor
 from flight.metrics import tracking_errors
 from flight.mission import Mission
 from flight.offboard.clock import VehicleClock
-from flight.offboard.machine import (
-    SAMPLE_COLUMNS,
-    FlightConfig,
-    FlightResult,
-    OffboardFlight,
-    Phase,
-    SafetyOptions,
-)
+from flight.offboard.config import FlightConfig, SafetyOptions
+from flight.offboard.machine import OffboardFlight
+from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
 from flight.sinks import FlightSink
 from flight.trajectory.polynomials import Trajectory
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Protocol
 if TYPE_CHECKING:
     from flight.flightplan import FlightPlan
     from flight.mission import Mission
-    from flight.offboard.machine import FlightResult
+    from flight.offboard.result import FlightResult
 
 __all__ = ["FlightSink"]
 
@@ -22,7 +22,7 @@ __all__ = ["FlightSink"]
 class FlightSink(Protocol):
     """Receives a flight as it happens.
 
-    ``row`` follows :data:`flight.offboard.machine.SAMPLE_COLUMNS` (ENU, SI); ``time_s``
+    ``row`` follows :data:`flight.offboard.result.SAMPLE_COLUMNS` (ENU, SI); ``time_s``
     is the flight clock (simulated time in lockstep).
     """
 

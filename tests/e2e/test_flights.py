@@ -18,7 +18,7 @@ from pymavlink import mavutil
 
 from flight.files import load_vehicle
 from flight.mission import load_mission
-from flight.offboard.machine import SAMPLE_COLUMNS
+from flight.offboard.result import SAMPLE_COLUMNS
 from sim_vehicle.truth import pair_with_ticks, true_states
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

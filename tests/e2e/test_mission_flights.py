@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from flight.files import load_world
-from flight.offboard.machine import SAMPLE_COLUMNS
+from flight.offboard.result import SAMPLE_COLUMNS
 from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"

@@ -96,7 +96,7 @@ def test_that_a_signal_ends_a_flight_waiting_on_a_silent_autopilot(vehicle: Hear
         proc.kill()
         pytest.fail("the flight did not end within 10 s of the signal")
     # Assert
-    assert any(line.startswith("flight.offboard.machine: SETUP: waiting for answers to the setup requests: ")
+    assert any(line.startswith("flight.offboard: SETUP: waiting for answers to the setup requests: ")
                and "s left" in line for line in seen), seen
     assert proc.returncode == 1, err
     summary = json.loads((run_dir / "summary.json").read_text())

@@ -17,7 +17,7 @@ import pytest
 from flight.flightplan import make_flight_plan
 from flight.metrics import SEED_TABLE_I as SEED_ROWS
 from flight.mission import load_mission
-from flight.offboard.machine import SAMPLE_COLUMNS
+from flight.offboard.result import SAMPLE_COLUMNS
 from tests.firmware.conftest import StartFirmware
 from tests.firmware.firmware import PX4, REPO_ROOT, Firmware, fly
 

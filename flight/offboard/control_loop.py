@@ -1,0 +1,252 @@
+"""The control loop of a flight: the reference (take-off, mission, landing), the controller,
+the thrust mapping, the lift-off gate, the failsafe descent and the samples row.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from flight.control.controllers import AttitudeCommand
+from flight.control.estimation import EstimatedState
+from flight.mavlink.autopilots import climb_rate_thrust
+from flight.mavlink.link import (
+    MAV_CMD_DO_SET_MODE,
+)
+from flight.offboard.preflight import (
+    format_fence,
+    format_point,
+    inside_fence,
+)
+from flight.offboard.result import (
+    BEFORE_ARMING,
+    FLAG_COASTING,
+    FLAG_FAILSAFE,
+    FLAG_SATURATED,
+    Outcome,
+    Phase,
+)
+from flight.offboard.state import FlightState
+from flight.trajectory.polynomials import Setpoint, quintic
+from flight.vehicle import GRAVITY_M_S2
+
+__all__ = ["ControlLoop"]
+
+_ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
+_LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
+_LIFTOFF_LEAD_M = 0.05
+_TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
+_TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step
+_TAKEOFF_CLIMB_M = 0.3  # a take-off to a first waypoint this far above the floor turns on the way up  # before lift-off, the reference climbs at most this far above the vehicle
+
+
+class ControlLoop(FlightState):
+    """What a flight does on every tick once it streams: one SET_ATTITUDE_TARGET and one samples row."""
+
+    def _looks_landed(self, now: float) -> bool:
+        """On the floor: close to where the vehicle rested before take-off, no longer sinking, and held
+        up by it (the landing reference below the vehicle).  The floor after a landing need not be the
+        floor before take-off to the millimetre (ArduCopter SITL's settles 3 cm higher)."""
+        state = self._estimator.estimate(now)
+        z = state.position_m[2]
+        if abs(state.velocity_m_s[2]) >= 0.1 or z >= self._floor_z_m + _LANDED_WITHIN_M:
+            return False
+        return z < self._floor_z_m + _ON_FLOOR_M or self._reference(now).position_m[2] < z - _ON_FLOOR_M
+
+    def _start_takeoff(self, now: float) -> None:
+        state = self._estimator.estimate(now)
+        start = state.position_m
+        first = self._trajectory.waypoints_m[0]
+        distance = math.dist(start, first)
+        mission_yaw = self._trajectory.sample(0.0).yaw_rad
+        # Turn from the heading the vehicle stands at to the mission's along the take-off, at most
+        # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
+        # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
+        turn = math.remainder(mission_yaw - state.yaw_rad, math.tau)
+        climbs = first[2] - self._floor_z_m > _TAKEOFF_CLIMB_M
+        if abs(turn) < _TAKEOFF_YAW_STEP_RAD or not climbs:
+            # A small step is no spin; and a take-off that stays on the floor (the seed's hover
+            # starts at z = 0) must not idle there turning: PX4 disarms a vehicle armed on the
+            # ground that does not lift off. On the floor a step in heading throws nothing.
+            turn = 0.0
+        duration = max(distance / self._config.takeoff_speed_m_s, 1.0, 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S)
+        self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=mission_yaw)
+        self._takeoff_yaw = (state.yaw_rad, turn)
+        self._enter(Phase.TAKEOFF)
+
+    def _start_landing(self, reference: Setpoint) -> None:
+        x, y, z = reference.position_m
+        duration = max((z - self._floor_z_m) / self._config.land_speed_m_s, 1.0)
+        # Aim 5 cm below the floor so the vehicle settles with reduced thrust.
+        floor = self._floor_z_m
+        self._landing = quintic(np.array([[x, y, z], [x, y, floor - 0.05]]), [duration], yaw_rad=reference.yaw_rad)
+        self._landed_since = None
+        self._enter(Phase.LAND)
+
+    def _reference(self, now: float) -> Setpoint:
+        phase = self.phase
+        if phase is Phase.TAKEOFF and self._takeoff is not None:
+            t = now - self._phase_start
+            sample = self._takeoff.sample(t)
+            yaw0, turn = self._takeoff_yaw
+            if turn == 0.0:
+                return sample
+            u = min(max(t / self._takeoff.duration_s, 0.0), 1.0)
+            blend = u * u * u * (10.0 + u * (-15.0 + 6.0 * u))  # smoothstep: zero rate at both ends
+            rate = turn * 30.0 * u * u * (1.0 - u) * (1.0 - u) / self._takeoff.duration_s
+            return dataclasses.replace(sample, yaw_rad=math.remainder(yaw0 + turn * blend, math.tau), yaw_rate_rad_s=rate)
+        if phase is Phase.LAND and self._landing is not None:
+            return self._landing.sample(now - self._phase_start)
+        t = 0.0 if self._t0 is None else now - self._t0
+        return self._trajectory.sample(t)
+
+    def _control(self, now: float, pose_arrived: bool) -> None:
+        phase = self.phase
+        link = self._link
+        if phase in BEFORE_ARMING or phase is Phase.ARM or phase is Phase.DISARM:
+            # Proof of life before OFFBOARD and after landing: level, zero thrust.
+            yaw = self._estimator.estimate(now).yaw_rad if self._estimator.initialized else 0.0
+            link.queue_attitude_target(now, 0.0, 0.0, yaw, 0.0)
+            self._input_acceleration = (0.0, 0.0, 0.0)  # no thrust asked: the vehicle rests where it is
+            return
+        state = self._estimator.estimate(now, self._input_acceleration)
+        if phase is Phase.FAILSAFE_LAND:
+            self._failsafe_descent(now, state)
+            return
+        if state.age_s > self._config.pose_timeout_s:
+            assert self._profile is not None
+            self._event(f"failsafe: no pose for {state.age_s:.3f} s; switching the autopilot to {self._profile.land_mode_name}")
+            self._enter(Phase.FAILSAFE_LAND)
+            self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+            self._failsafe_descent(now, state)
+            return
+        fence = self._fence
+        if fence is not None and phase is not Phase.LAND:
+            p = state.position_m
+            if not inside_fence(fence, p):
+                self._event(f"failsafe: geofence breach at {format_point(p)} (fence {format_fence(fence)}); landing from here")
+                self._outcome_after_landing = Outcome.GEOFENCE
+                here = self._reference(now)
+                self._start_landing(dataclasses.replace(here, position_m=(p[0], p[1], max(p[2], 0.0))))
+                phase = self.phase
+        if phase is Phase.TAKEOFF or phase is Phase.TRACK:
+            self._wait_for_liftoff(now, state)
+            if self.phase is not phase:
+                phase = self.phase
+        coasting = state.age_s > 1.5 * self._pose_period
+        if coasting != self._coasting:
+            self._coasting = coasting
+            self._event("pose dropout: coasting on prediction" if coasting else "pose back")
+        reference = self._reference(now)
+        if phase is Phase.LAND and self._landed_since is not None:
+            command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
+        else:
+            command = self._controller.update(state, reference)
+        if self._climb_rate:
+            climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
+            thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, *self._climb_speeds())
+        else:
+            thrust = self._vehicle.normalized_thrust(command.thrust_n)
+        link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
+        if not coasting:
+            # Through a dropout the input stays that of the last command made on a fresh
+            # pose: commands made on the prediction would feed back into it.
+            self._input_acceleration = self._expected_acceleration(command.thrust_n, state)
+        flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
+        self._record(now, reference, state, command, thrust, flags)
+
+    def _wait_for_liftoff(self, now: float, state: EstimatedState) -> None:
+        """Until the vehicle leaves the floor, the reference waits for it.
+
+        An autopilot spools its motors up after arming (ArduCopter's
+        MOT_SPOOL_TIME, its land detector): a reference that climbs away
+        meanwhile winds the loop up and the vehicle leaps when released.  So
+        while the vehicle still rests on the floor and the reference is more
+        than ``_LIFTOFF_LEAD_M`` above it, mission time stands still, and the
+        estimator is told nothing accelerates (the floor takes the thrust).
+        """
+        last, self._last_control_s = self._last_control_s, now
+        if self._airborne:
+            return
+        if state.position_m[2] > self._floor_z_m + _ON_FLOOR_M:
+            self._airborne = True
+            if self._liftoff_wait_s > 0.0:
+                self._event(f"lifted off after waiting {self._liftoff_wait_s:.2f} s for the motors")
+            return
+        reference = self._reference(now)
+        if reference.position_m[2] - state.position_m[2] <= _LIFTOFF_LEAD_M or last is None:
+            return
+        dt = now - last
+        if self._liftoff_wait_s == 0.0:
+            self._event("waiting for lift-off: the reference holds until the vehicle leaves the floor")
+        self._liftoff_wait_s += dt
+        if self.phase is Phase.TAKEOFF:
+            self._phase_start += dt
+        elif self._t0 is not None:
+            self._t0 += dt
+        if self._liftoff_wait_s > self._config.liftoff_timeout_s:
+            self._event(f"failsafe: no lift-off {self._config.liftoff_timeout_s:g} s after the climb began; "
+                        "landing and disarming")
+            self._outcome_after_landing = Outcome.NO_LIFTOFF
+            self._start_landing(dataclasses.replace(reference, position_m=state.position_m))
+
+    def _failsafe_descent(self, now: float, state: EstimatedState) -> None:
+        # Open loop, level, a little under hover thrust: a slow sink if the
+        # autopilot did not take over.
+        thrust_n = 0.9 * self._vehicle.mass_kg * 9.81
+        if self._climb_rate:
+            thrust = climb_rate_thrust(-self._config.land_speed_m_s, *self._climb_speeds())
+        else:
+            thrust = self._vehicle.normalized_thrust(thrust_n)
+        self._link.queue_attitude_target(now, 0.0, 0.0, state.yaw_rad, thrust)
+        # The autopilot's own land mode has the vehicle (a steady descent): no input.
+        self._input_acceleration = (0.0, 0.0, 0.0)
+        reference = self._reference(now)
+        command = AttitudeCommand(thrust_n, 0.0, 0.0, state.yaw_rad)
+        self._record(now, reference, state, command, thrust, FLAG_FAILSAFE | FLAG_COASTING)
+
+    def _climb_speeds(self) -> tuple[float, float]:
+        """ArduPilot's WPNAV_SPEED_UP/DN in m/s: the scale of the climb-rate meaning of thrust."""
+        assert self._setup is not None
+        return self._setup.speed_up_m_s, self._setup.speed_dn_m_s
+
+    def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
+        """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
+
+        While the reference waits for a vehicle that does not lift off (its motors
+        still spooling up) the floor takes the thrust, and on the floor (within
+        3 cm of the height it rested at in preflight) any net downward force, so
+        nothing moves.  Nothing either
+        where thrust means a climb rate (ArduPilot's own loop flies it).
+        """
+        if self._climb_rate or (not self._airborne and self._liftoff_wait_s > 0.0):
+            return (0.0, 0.0, 0.0)
+        w, x, y, z = state.attitude
+        a = thrust_n / self._vehicle.mass_kg
+        ax = a * 2.0 * (x * z + w * y)
+        ay = a * 2.0 * (y * z - w * x)
+        az = a * (1.0 - 2.0 * (x * x + y * y)) - GRAVITY_M_S2
+        if az <= 0.0 and state.position_m[2] < self._floor_z_m + _ON_FLOOR_M:
+            return (0.0, 0.0, 0.0)
+        return (ax, ay, az)
+
+    def _record(self, now: float, ref: Setpoint, state: EstimatedState, cmd: AttitudeCommand, thrust: float, flags: int) -> None:
+        mission_t = now - self._t0 if self._t0 is not None else -1.0
+        p, v = state.position_m, state.velocity_m_s
+        pd, vd, ad = ref.position_m, ref.velocity_m_s, ref.acceleration_m_s2
+        row = (
+            now, float(self.phase), mission_t,
+            pd[0], pd[1], pd[2], p[0], p[1], p[2],
+            vd[0], vd[1], vd[2], v[0], v[1], v[2],
+            ad[0], ad[1], ad[2],
+            ref.yaw_rad, state.yaw_rad,
+            cmd.thrust_n, thrust, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad,
+            state.age_s, float(flags),
+        )
+        self._rows.append(row)
+        for sink in self._sinks:
+            sink.sample(row)
+        if self._on_tick is not None:
+            self._on_tick(self.phase, now, mission_t, math.dist(p, pd))

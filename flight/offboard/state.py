@@ -1,0 +1,194 @@
+"""The state of one flight, and the helpers every part of it uses: events, phase changes,
+commands and their acknowledgements.
+
+:class:`FlightState` is the base of :class:`flight.offboard.machine.OffboardFlight`; the
+control loop (:mod:`.control_loop`), the phase steps (:mod:`.phases`) and the loop that
+feeds them (:mod:`.machine`) build on it, each in its own module.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from flight.control.controllers import PDController
+from flight.control.estimation import PoseEstimator
+from flight.errors import LinkTimeout
+from flight.frames import Quaternion
+from flight.mavlink.autopilots import AutopilotProfile
+from flight.mavlink.link import (
+    MAV_CMD_COMPONENT_ARM_DISARM,
+    MAV_CMD_DO_SET_MODE,
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    Heartbeat,
+    MavlinkLink,
+    SysStatus,
+)
+from flight.mavlink.setup import SetupSequence
+from flight.offboard.clock import Clock, MonotonicClock
+from flight.offboard.config import FlightConfig, SafetyOptions
+from flight.offboard.preflight import (
+    Fence,
+    PoseStreamStats,
+)
+from flight.offboard.result import (
+    FlightResult,
+    Outcome,
+    Phase,
+)
+from flight.sinks import FlightSink
+from flight.trajectory.polynomials import Trajectory
+from flight.vehicle import VehicleProfile
+
+__all__ = ["FlightState"]
+
+log = logging.getLogger("flight.offboard")
+
+_COMMAND_NAMES = {MAV_CMD_DO_SET_MODE: "MAV_CMD_DO_SET_MODE", MAV_CMD_COMPONENT_ARM_DISARM: "MAV_CMD_COMPONENT_ARM_DISARM",
+                  MAV_CMD_SET_MESSAGE_INTERVAL: "MAV_CMD_SET_MESSAGE_INTERVAL"}
+
+_MAV_RESULT_ACCEPTED = 0
+_MAV_RESULT_TEMPORARILY_REJECTED = 1
+_MAV_RESULT_IN_PROGRESS = 5
+
+
+@dataclass(slots=True)
+class _Pending:
+    command: int
+    params: tuple[float, ...]
+    sent_at: float
+    attempts: int = 1
+    result: int | None = None
+
+
+class FlightState:
+    """The mutable state of one flight (one instance per flight; see :class:`~flight.offboard.machine.OffboardFlight`)."""
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        trajectory: Trajectory,
+        controller: PDController,
+        vehicle: VehicleProfile,
+        config: FlightConfig,
+        *,
+        lockstep: bool,
+        clock: Clock | None = None,
+        on_tick: Callable[[Phase, float, float, float], None] | None = None,
+        sinks: Sequence[FlightSink] = (),
+        safety: SafetyOptions | None = None,
+    ) -> None:
+        self._link = link
+        self._trajectory = trajectory
+        self._controller = controller
+        self._vehicle = vehicle
+        self._config = config
+        self._lockstep = lockstep
+        self._clock: Clock = clock if clock is not None else MonotonicClock()
+        self._on_tick = on_tick
+        self._sinks = tuple(sinks)
+        self._estimator = PoseEstimator()
+        self.phase = Phase.CONNECT
+        self._phase_start = 0.0
+        self._now = 0.0
+        self._t0: float | None = None
+        self._last_heartbeat: Heartbeat | None = None
+        self._last_heartbeat_s = -math.inf
+        self._next_heartbeat_s = 0.0
+        self._landed_state = 0
+        self._landed_since: float | None = None
+        self._poses = 0
+        self._pending: _Pending | None = None
+        self._takeoff: Trajectory | None = None
+        self._landing: Trajectory | None = None
+        self._outcome_after_landing = Outcome.COMPLETED
+        self._rows: list[tuple[float, ...]] = []
+        self._result = FlightResult(trajectory=trajectory)
+        self._pose_period = 1.0 / config.expected_pose_rate_hz
+        self._coasting = False
+        # The acceleration the last thrust command makes: the estimator's input.
+        self._input_acceleration: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._floor_z_m = 0.0  # the height the vehicle rested at in preflight
+        # With the autopilot's estimate as pose, the height its estimate rests at
+        # on the ground is the floor (a barometer's offset is no height).
+        self._datum_z_m = 0.0
+        self._datum_taken = False
+        self.interrupt_requested = False
+        self._safety = safety = safety if safety is not None else SafetyOptions()
+        self._profile: AutopilotProfile | None = None
+        self._setup: SetupSequence | None = None
+        self._sys_status: SysStatus | None = None
+        self._last_text = ""
+        self._from_autopilot = safety.pose_source == "autopilot"
+        self._autopilot_attitude: Quaternion | None = None
+        self._stats = PoseStreamStats()
+        self._next_countdown_s = 0.0
+        self._retry_at_s = math.inf  # a TEMPORARILY_REJECTED mode or arm is asked again then
+        self._disarm_backoff_s = 0.5
+        self._disarm_refusals = 0
+        self._last_refusal = ""
+        self._airborne = False
+        self._takeoff_yaw = (0.0, 0.0)  # heading at the start of the take-off, and the turn to the mission's
+        self._seen_offboard = False
+        self._seen_armed = False
+        self._pose_wait_problem = ""
+        self._liftoff_wait_s = 0.0
+        self._last_control_s: float | None = None
+        self._forward_next_s = -math.inf
+        self._forward_period_s = 1.0 / config.forward_rate_hz
+        self._climb_rate = False
+        fence = safety.geofence_m
+        if fence is not None:
+            m = config.geofence_margin_m
+            fence = (fence[0] - m, fence[1] + m, fence[2] - m, fence[3] + m, fence[4] - m, fence[5] + m)
+        self._fence: Fence | None = fence
+        self._last_custom_mode: int | None = None
+        self._failsafe_outcome = Outcome.POSE_LOST
+        self._link_gap = False
+
+    def _event(self, text: str) -> None:
+        t = round(self._now, 6)
+        self._result.events.append((t, text))
+        log.info("t=%.3f %s", self._now, text)
+        for sink in self._sinks:
+            sink.event(t, text)
+
+    def _enter(self, phase: Phase) -> None:
+        self.phase = phase
+        self._phase_start = self._now
+        self._next_countdown_s = self._now + self._config.countdown_after_s
+        self._event(f"phase {phase.name}")
+
+    def _send_command(self, command: int, params: tuple[float, ...]) -> None:
+        self._pending = _Pending(command, params, self._now)
+        self._link.queue_command(command, params)
+
+    def _command_state(self) -> int | None:
+        """The pending command's MAV_RESULT once acknowledged (IN_PROGRESS waits on); resends on timeout.
+
+        Raises
+        ------
+        LinkTimeout
+            No ACK after all retries.
+        """
+        p = self._pending
+        assert p is not None
+        if p.result is not None and p.result != _MAV_RESULT_IN_PROGRESS:
+            return p.result
+        if self._now - p.sent_at >= self._config.command_timeout_s and p.result is None:
+            if p.attempts > self._config.command_retries:
+                raise LinkTimeout(f"{_COMMAND_NAMES.get(p.command, p.command)} was never acknowledged")
+            self._link.queue_command(p.command, p.params, confirmation=p.attempts)
+            p.attempts += 1
+            p.sent_at = self._now
+        return None
+
+    def _said(self) -> str:
+        return f" (the vehicle said: '{self._last_text}')" if self._last_text else ""
+
+    def _finish(self, outcome: Outcome, why: str) -> None:
+        self._result.outcome = outcome
+        self._event(why)
+        self.phase = Phase.DONE
