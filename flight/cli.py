@@ -127,7 +127,7 @@ def _point(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got '{text}'") from None
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got '{text}'")
-    return values  # type: ignore[return-value]
+    return values
 
 
 def _glue_negative_points(argv: list[str]) -> list[str]:
@@ -334,7 +334,7 @@ def _plan_mission(args: argparse.Namespace) -> Mission:
     world = load_world(args.world)
     vehicle = load_vehicle(args.vehicle or "nano")
     # Plan on the map's own bounds: a map is not bound to one lab's flight volume.
-    vehicle = dataclasses.replace(vehicle, flight_volume_m=tuple(world.bounds_m))
+    vehicle = dataclasses.replace(vehicle, flight_volume_m=world.bounds_m)
     data = {
         "name": Path(args.world).stem,
         "vehicle": args.vehicle or "nano",

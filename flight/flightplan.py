@@ -214,7 +214,8 @@ def _path_point_between(path: NDArray[np.float64], a: NDArray[np.float64], b: ND
     if ib - ia >= 2:
         seg = np.linalg.norm(np.diff(path[ia : ib + 1], axis=0), axis=1)
         arc = np.concatenate([[0.0], np.cumsum(seg)])
-        return path[ia + int(np.searchsorted(arc, arc[-1] / 2.0))]
+        middle: NDArray[np.float64] = path[ia + int(np.searchsorted(arc, arc[-1] / 2.0))]
+        return middle
     if math.dist(a, b) < 1e-6:
         return None
     return (a + b) / 2.0

@@ -52,7 +52,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import yaml
 
@@ -131,7 +131,7 @@ class TrajectorySpec:
     segment_time_s: float | None = None
     yaw_rad: float = 0.0
     allocation: str = "speed"
-    time_scaling: str = "off"
+    time_scaling: Literal["auto", "off"] = "off"
 
 
 @dataclass(frozen=True, slots=True)
@@ -461,6 +461,8 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
                 "give one time per pair of consecutive waypoints (the times apply before filtering)",
             )
     yaw = r.number("yaw_rad", 0.0, minimum=-math.inf)
+    # YAML 1.1 reads a bare ``off`` as False: accept it as the word it was meant to be.
+    scaling = "off" if data.get("time_scaling") is False else r.text("time_scaling", "off", TIME_SCALINGS)
     return TrajectorySpec(
         kind=r.text("kind", "quintic", TRAJECTORY_KINDS),
         speed_m_s=r.number("speed_m_s", 0.5) if allocation == "speed" and (not timing or timing[0] == "speed_m_s") else None,
@@ -468,8 +470,7 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
         segment_time_s=r.number("segment_time_s", None) if r.has("segment_time_s") else None,
         yaw_rad=yaw,
         allocation=allocation,
-        # YAML 1.1 reads a bare ``off`` as False: accept it as the word it was meant to be.
-        time_scaling="off" if data.get("time_scaling") is False else r.text("time_scaling", "off", TIME_SCALINGS),
+        time_scaling="auto" if scaling == "auto" else "off",
     )
 
 

@@ -300,10 +300,10 @@ def fly(
     with open(run_dir / "traffic.tlog", "wb") as tlog_file:
         if emulator is not None:
             with emulator:
-                transport = UdpTransport.connect(*_host_port(emulator.address))
+                udp = UdpTransport.connect(*_host_port(emulator.address))
                 if emulator.handoff == "busy-poll":
-                    transport.busy_poll_s = BUSY_POLL_S
-                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
+                    udp.busy_poll_s = BUSY_POLL_S
+                result = _fly_over(mission, trajectory, udp, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
         else:
             assert options.connect is not None
             transport = open_transport(options.connect)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import select
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
@@ -330,10 +330,11 @@ class MavlinkLink:
     def _decode_datagram(self, data: bytes) -> list[Event]:
         stats = self.stats
         stats.datagrams_received += 1
+        items: Sequence[tuple[bytes | bytearray, Hot | None]]
         if self._signing:
             # With signing on every frame goes through pymavlink, which checks signatures.
             frames, garbage = split_frames(data)
-            items: list[tuple[bytes | bytearray, Hot | None]] = [(frame, None) for frame in frames]
+            items = [(frame, None) for frame in frames]
         else:
             items, garbage, bad_crc = self._codec.parse(data)
             garbage += bad_crc
@@ -390,13 +391,13 @@ class MavlinkLink:
         unsigned = signing.reject_count - bad
         new = unsigned + bad - self.stats.unsigned_rejected - self.stats.bad_signatures
         self.stats.unsigned_rejected, self.stats.bad_signatures = unsigned, bad
-        return new > 0
+        return bool(new > 0)
 
     def _poll_two(self, timeout_s: float) -> list[Event]:
         pose_transport = self._pose_transport
         assert pose_transport is not None
         fds = [self._transport, pose_transport]
-        ready, _, _ = select.select(fds, [], [], max(timeout_s, 0.0))  # type: ignore[arg-type]
+        ready, _, _ = select.select(fds, [], [], max(timeout_s, 0.0))
         if not ready:
             raise LinkTimeout(f"no datagram within {timeout_s:.3f} s")
         events: list[Event] = []
@@ -448,7 +449,7 @@ class MavlinkLink:
         q = tuple(m.q)  # type: ignore[attr-defined]
         if not all(math.isfinite(c) for c in q) or not any(q):
             return None
-        return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined, arg-type]
+        return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined]
 
     def _translate_hot(self, hot: Hot) -> Event | None:
         """A fast-path message (``_FAST_IN``) as an event, from its field values in wire order."""

@@ -62,6 +62,9 @@ class Transport(Protocol):
     def close(self) -> None:
         """Release the socket."""
 
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select``)."""
+
 
 class UdpTransport:
     """A UDP socket with a single peer.

@@ -13,7 +13,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from flight.control.controllers import PDController
+from flight.control.controllers import Controller
 from flight.control.estimation import PoseEstimator
 from flight.errors import LinkTimeout
 from flight.frames import Quaternion
@@ -70,7 +70,7 @@ class FlightState:
         self,
         link: MavlinkLink,
         trajectory: Trajectory,
-        controller: PDController,
+        controller: Controller,
         vehicle: VehicleProfile,
         config: FlightConfig,
         *,

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import rerun as rr
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation  # type: ignore[import-untyped]
+from scipy.spatial.transform import Rotation
 
 from flight.offboard.result import FLAG_COASTING, FLAG_FAILSAFE, FLAG_SATURATED, SAMPLE_COLUMNS
 from flight.viewer.schema import AXES, TIMELINE
