@@ -1,11 +1,12 @@
 """The emulator server's packets: the tuple fast path against pymavlink, in and out.
 
-The server packs its per-tick packets (mocap pose, TIMESYNC, the default
-telemetry streams) through :class:`flight.mavlink.wire.FrameCodec` and unpacks the
-peer's SET_ATTITUDE_TARGET and TIMESYNC the same way; pymavlink stays the
-fallback (signing, every other message).  These tests fly the same scripted
-lockstep session with and without the fast path and require the same bytes
-out, in the same order, with the same sequence numbers.
+Every message goes through one codec (:mod:`sim_vehicle.messages`): unsigned
+frames of the table are packed and unpacked as tuples by
+:class:`flight.mavlink.wire.FrameCodec`; signed ones are packed by pymavlink
+from the same tuple, and checked by pymavlink then unpacked with the same
+table.  These tests fly the same scripted lockstep session with and without
+the fast path and require the same bytes out, in the same order, with the
+same sequence numbers, and the same vehicle at the end.
 """
 
 from __future__ import annotations
@@ -90,8 +91,8 @@ class ScriptedPeer:
         q = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
         out += bytes(mav.set_attitude_target_encode(int(sim.time_s * 1000), 1, 1, 7, q, 0, 0, 0,
                                                     min(max(thrust, 0.0), 1.0)).pack(mav))
-        if self.server._awaiting_ns is not None:
-            out += bytes(mav.timesync_encode(1, self.server._awaiting_ns).pack(mav))
+        if self.server.awaiting_ns is not None:
+            out += bytes(mav.timesync_encode(1, self.server.awaiting_ns).pack(mav))
         return out
 
 

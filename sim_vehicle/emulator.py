@@ -1,0 +1,162 @@
+"""The emulator run without I/O: its configuration, its counters, and the simulated vehicle.
+
+:class:`EmulatorConfig` is everything that defines a run; :class:`VehicleSim`
+is the vehicle it defines (dynamics, autopilot, mocap), advanced one
+communication period at a time by the server (:mod:`sim_vehicle.server`);
+:class:`EmulatorStats` are the counters the server keeps while it serves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight.vehicle import VehicleProfile
+from sim_vehicle.ardupilot import ArduCopterAutopilot
+from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
+from sim_vehicle.dynamics import Quadrotor, RigidBodyState
+from sim_vehicle.mocap import MocapConfig, MocapModel
+
+__all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorStats", "VehicleSim"]
+
+MAX_PEERS = 8
+"""Peers served on the vehicle port at once; later ones are counted (``peers_refused``) and ignored."""
+
+GCS_RATES_HZ: tuple[tuple[str, float], ...] = (
+    ("HEARTBEAT", 1.0),
+    ("SYS_STATUS", 1.0),
+    ("EXTENDED_SYS_STATE", 1.0),
+    ("ATTITUDE", 15.0),
+    ("LOCAL_POSITION_NED", 1.0),
+)
+"""The GCS link's telemetry before anyone asks, a ground station's modest rates (ArduPilot: HEARTBEAT
+only).  PX4 SITL's own GCS link sends more: ATTITUDE and LOCAL_POSITION_NED at about 46 Hz of its time."""
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorConfig:
+    """Everything that defines an emulator run.
+
+    Attributes
+    ----------
+    vehicle:
+        The true airframe (its mass may differ from what the offboard side believes).
+    physics_rate_hz:
+        Fixed integration rate, Hz (>= 500).
+    mocap:
+        Motion-capture model; its rate is also the communication tick rate.
+    autopilot:
+        PX4 parameters honoured.
+    seed:
+        Seed of every random draw (mocap noise and dropouts).
+    start_position_m, start_yaw_rad:
+        Where the vehicle rests at t = 0 (ENU).
+    telemetry_rates_hz:
+        Autopilot telemetry, PX4 onboard-link defaults.
+    system_id, component_id:
+        The autopilot's MAVLink ids.
+    """
+
+    vehicle: VehicleProfile
+    physics_rate_hz: float = 1000.0
+    mocap: MocapConfig = field(default_factory=MocapConfig)
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    seed: int = 0
+    start_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    start_yaw_rad: float = 0.0
+    telemetry_rates_hz: tuple[tuple[str, float], ...] = (
+        ("HEARTBEAT", 1.0),
+        ("SYS_STATUS", 5.0),
+        ("EXTENDED_SYS_STATE", 5.0),
+        ("ATTITUDE_QUATERNION", 50.0),
+        ("LOCAL_POSITION_NED", 30.0),
+    )
+    system_id: int = 1
+    component_id: int = 1
+    flavour: str = "px4"
+    signing_key: bytes | None = None
+    link_outages: tuple[tuple[float, float], ...] = ()
+    battery_pct: int = 95
+
+    @property
+    def streams(self) -> tuple[tuple[str, float], ...]:
+        """The telemetry streamed before anyone asks: PX4's onboard defaults; ArduPilot only HEARTBEAT."""
+        if self.flavour == "ardupilot":
+            return (("HEARTBEAT", 1.0),)
+        return self.telemetry_rates_hz
+
+    @property
+    def steps_per_tick(self) -> int:
+        """Physics steps per communication tick (validated to be whole)."""
+        ratio = self.physics_rate_hz / self.mocap.rate_hz
+        steps = round(ratio)
+        if steps < 1 or abs(ratio - steps) > 1e-9:
+            raise ValueError(
+                f"physics rate {self.physics_rate_hz} Hz must be a whole multiple of the mocap rate "
+                f"{self.mocap.rate_hz} Hz (e.g. 1000 Hz with 100 or 200 Hz)"
+            )
+        if self.physics_rate_hz < 500:
+            raise ValueError(f"physics rate must be >= 500 Hz, got {self.physics_rate_hz}")
+        return steps
+
+    @property
+    def tick_s(self) -> float:
+        """Communication period, s."""
+        return self.steps_per_tick / self.physics_rate_hz
+
+    def in_outage(self, time_s: float) -> bool:
+        """Whether a scheduled link outage holds at ``time_s`` of simulated time, s."""
+        return any(start <= time_s < start + duration for start, duration in self.link_outages)
+
+
+@dataclass(slots=True)
+class EmulatorStats:
+    """Counters of one emulator run (mutable, owned by the server)."""
+
+    ticks: int = 0
+    lockstep_timeouts: int = 0
+    packets_received: int = 0
+    bad_packets: int = 0
+    foreign_packets: int = 0
+    poses_sent: int = 0
+    unsigned_rejected: int = 0
+    bad_signatures: int = 0
+    vision_received: int = 0
+    outage_dropped: int = 0
+    peers: int = 0
+    """Peers seen: the vehicle port's (its first included) and the GCS link's."""
+    peers_refused: int = 0
+    """Packets from peers beyond :data:`MAX_PEERS`, ignored."""
+    ignored_setpoints: int = 0
+    """SET_ATTITUDE_TARGET from a peer other than the offboard one, ignored."""
+    gcs_packets: int = 0
+    """Packets received on the GCS link."""
+
+
+class VehicleSim:
+    """The simulated vehicle: dynamics, autopilot and mocap, advanced tick by tick (no I/O)."""
+
+    def __init__(self, config: EmulatorConfig) -> None:
+        self.config = config
+        self._tick_s = config.tick_s
+        self._steps = config.steps_per_tick
+        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz)
+        self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
+        flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
+        self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
+        self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
+        self.tick_index = 0
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time, s (exact multiple of the tick)."""
+        return self.tick_index * self._tick_s
+
+    def tick(self) -> None:
+        """Advance one communication period: autopilot decides, physics integrates, mocap captures."""
+        setpoint = self.autopilot.control(self.time_s, self.state)
+        self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
+        self.tick_index += 1
+        self.mocap.capture(self.time_s, self.state)
+
