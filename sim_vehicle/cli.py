@@ -30,7 +30,7 @@ def _triple(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got '{text}'") from None
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got '{text}'")
-    return values  # type: ignore[return-value]
+    return values[0], values[1], values[2]
 
 
 def _window(text: str) -> tuple[float, float]:

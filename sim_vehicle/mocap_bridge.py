@@ -349,7 +349,7 @@ def open_links(source_address: str, to_address: str, *, system_id: int, componen
     once a client has connected to SERIAL0 (the stack).
     """
     os.environ.setdefault("MAVLINK20", "1")  # before pymavlink builds its first connection
-    from pymavlink import mavutil  # type: ignore[import-untyped]
+    from pymavlink import mavutil  # type: ignore[import-untyped,unused-ignore]
 
     for address, flag in ((source_address, "--from"), (to_address, "--to")):
         if not address.startswith(("udpin:", "udpout:", "udp:", "tcp:", "tcpin:")):
