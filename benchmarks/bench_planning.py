@@ -176,7 +176,7 @@ def end_to_end(shape: tuple[int, int, int], planner: str, walled: bool = False) 
     grid = OccupancyGrid.from_world(world, RESOLUTION_M, MARGIN_M, inflate_bounds=False)
     built = time.perf_counter() - t0
     start, goal = corner_voxels(grid.occupied)
-    result = plan(grid, grid.center_of(start), grid.center_of(goal), planner=planner)
+    result = plan(grid, grid.center_of(start), grid.center_of(goal), planner=planner, clock=time.perf_counter)
     total = time.perf_counter() - t0
     peak_kib = _status_kib("VmHWM")
     return {"voxels": grid.size, "build_s": built, "search_s": result.planning_time_s, "total_s": total,

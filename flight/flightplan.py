@@ -107,7 +107,7 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
     if route_spec.waypoints_m is None:
         assert world is not None and route_spec.start_m is not None and route_spec.goal_m is not None
         route = plan_route(world, route_spec.start_m, route_spec.goal_m, planner=planner or route_spec.planner,
-                           resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m)
+                           resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m, clock=time.perf_counter)
         grid = route.grid
         path = route.plan.path_m
         waypoints = route.waypoints_m if mission.filter.method in ("line_of_sight", "chord") else _filtered_with_times(mission, path)[0]

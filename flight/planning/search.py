@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 import mmap
-import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,6 +57,7 @@ __all__ = [
     "compile_kernels",
     "dijkstra",
     "lattice_offsets",
+    "no_clock",
     "plan",
     "plan_route",
     "search_voxels",
@@ -235,13 +236,18 @@ def _trace_kernel(parent: Any, goal: int, ny: int, nz: int, steps: Any) -> Any:
     return out
 
 
-def compile_kernels() -> float:
-    """Compile (or load from numba's on-disk cache) the search kernels; returns the seconds it took.
+def no_clock() -> float:
+    """The clock of a search nobody times: always 0 (the core reads no clock of its own)."""
+    return 0.0
+
+
+def compile_kernels(clock: Callable[[], float] = no_clock) -> float:
+    """Compile (or load from numba's on-disk cache) the search kernels; returns the seconds it took on ``clock``.
 
     :func:`plan` calls it before starting its clock, so ``planning_time_s``
     never includes compilation.
     """
-    t0 = time.perf_counter()
+    t0 = clock()
     if not _search_kernel.signatures or not _trace_kernel.signatures:
         steps, cost = lattice_offsets(6)
         occ = np.zeros(2, dtype=np.bool_)
@@ -251,7 +257,7 @@ def compile_kernels() -> float:
         pos = np.zeros(2, dtype=np.int32)
         _search_kernel(occ, 1, 1, 2, 0, 1, 0.0, steps, cost, 1, g, parent, pos)
         _trace_kernel(parent, 1, 1, 2, steps)
-    return time.perf_counter() - t0
+    return clock() - t0
 
 
 def _lazy_zeros(n: int, dtype: type[np.generic]) -> NDArray[Any]:
@@ -377,8 +383,11 @@ def _endpoint_voxel(grid: OccupancyGrid, point: NDArray[np.float64], which: str)
 
 
 def plan(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *,
-         planner: str = "astar", connectivity: int = 26) -> PlanResult:
+         planner: str = "astar", connectivity: int = 26, clock: Callable[[], float] = no_clock) -> PlanResult:
     """Shortest collision-free path on ``grid`` from the exact ``start_m`` to the exact ``goal_m`` (``(3,)``, m).
+
+    ``clock`` (seconds, e.g. ``time.perf_counter``) times the search for
+    ``planning_time_s``; without one that is 0.
 
     Raises
     ------
@@ -398,30 +407,30 @@ def plan(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *,
     g_idx = _endpoint_voxel(grid, goal, "goal")
     compile_kernels()
     res = grid.resolution_m
-    t0 = time.perf_counter()
+    t0 = clock()
     if np.array_equal(s_idx, g_idx):
         # One free voxel holds both: the straight segment is shortest, and as safe as any move
         # (both ends keep the margin and it is shorter than the voxel's diagonal).
         path = np.vstack([start, goal])[: 1 if np.array_equal(start, goal) else 2]
         return PlanResult(path, float(np.linalg.norm(goal - start)), s_idx[None].astype(np.int64), 0.0, 0,
-                          time.perf_counter() - t0, planner, connectivity)
+                          clock() - t0, planner, connectivity)
     start_leg = float(np.linalg.norm(grid.center_of(s_idx) - start)) / res
     voxels, cost_voxels, expanded = search_voxels(
         grid.occupied, s_idx, g_idx, planner=planner, connectivity=connectivity, start_cost_voxels=start_leg
     )
     if voxels is None:
-        elapsed = time.perf_counter() - t0
+        elapsed = clock() - t0
         raise PlanningError(
             f"no collision-free path from start {_fmt(start)} to goal {_fmt(goal)} at {res:.3f} m resolution and "
             f"{grid.margin_m:.3f} m margin ({connectivity}-connected): the goal's voxel {tuple(int(v) for v in g_idx)} "
-            f"is not connected to the start's; all {expanded} free voxels reachable from the start were searched "
-            f"in {elapsed:.3f} s. Move the goal or lower the margin"
+            f"is not connected to the start's; all {expanded} free voxels reachable from the start were searched"
+            f"{f' in {elapsed:.3f} s' if elapsed > 0 else ''}. Move the goal or lower the margin"
         )
     points = np.vstack([start, grid.center_of(voxels), goal])
     keep = np.ones(len(points), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-12
     path = points[keep]
-    elapsed = time.perf_counter() - t0
+    elapsed = clock() - t0
     cost = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
     return PlanResult(
         path_m=path, cost_m=cost, voxel_path=voxels, voxel_cost_m=(cost_voxels - start_leg) * res,
@@ -429,14 +438,16 @@ def plan(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *,
     )
 
 
-def astar(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *, connectivity: int = 26) -> PlanResult:
+def astar(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *, connectivity: int = 26,
+          clock: Callable[[], float] = no_clock) -> PlanResult:
     """A* search; see :func:`plan`."""
-    return plan(grid, start_m, goal_m, planner="astar", connectivity=connectivity)
+    return plan(grid, start_m, goal_m, planner="astar", connectivity=connectivity, clock=clock)
 
 
-def dijkstra(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *, connectivity: int = 26) -> PlanResult:
+def dijkstra(grid: OccupancyGrid, start_m: ArrayLike, goal_m: ArrayLike, *, connectivity: int = 26,
+             clock: Callable[[], float] = no_clock) -> PlanResult:
     """Dijkstra search (A* with a zero heuristic); see :func:`plan`."""
-    return plan(grid, start_m, goal_m, planner="dijkstra", connectivity=connectivity)
+    return plan(grid, start_m, goal_m, planner="dijkstra", connectivity=connectivity, clock=clock)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -484,17 +495,20 @@ class RouteResult:
 
 
 def plan_route(world: World, start_m: ArrayLike, goal_m: ArrayLike, *, planner: str = "astar",
-               resolution_m: float = 0.1, margin_m: float = 0.2, connectivity: int = 26) -> RouteResult:
+               resolution_m: float = 0.1, margin_m: float = 0.2, connectivity: int = 26,
+               clock: Callable[[], float] = no_clock) -> RouteResult:
     """Grid, optimal path and simplified waypoints from ``start_m`` to ``goal_m`` (``(3,)`` ENU, m) in ``world``.
+
+    ``clock`` times the grid build and the search (see :func:`plan`).
 
     Raises
     ------
     PlanningError
         As :func:`plan`.
     """
-    t0 = time.perf_counter()
+    t0 = clock()
     grid = OccupancyGrid.from_world(world, resolution_m, margin_m)
-    built = time.perf_counter() - t0
-    result = plan(grid, start_m, goal_m, planner=planner, connectivity=connectivity)
+    built = clock() - t0
+    result = plan(grid, start_m, goal_m, planner=planner, connectivity=connectivity, clock=clock)
     waypoints = simplify_path(grid, result.path_m, tolerance_m=grid.move_tolerance_m(connectivity))
     return RouteResult(grid=grid, plan=result, waypoints_m=waypoints, grid_build_time_s=built)

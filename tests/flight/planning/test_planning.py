@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +143,7 @@ def test_that_the_path_runs_from_the_exact_start_to_the_exact_goal_and_costs_its
     start, goal = np.array([0.433, 0.517, 0.71]), np.array([2.61, 0.288, 0.902])
 
     # Test
-    result = astar(grid, start, goal)
+    result = astar(grid, start, goal, clock=time.perf_counter)
 
     # Assert
     assert np.array_equal(result.path_m[0], start) and np.array_equal(result.path_m[-1], goal)
