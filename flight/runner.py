@@ -42,7 +42,7 @@ from flight.offboard.clock import VehicleClock
 from flight.offboard.config import FlightConfig, SafetyOptions
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
-from flight.sinks import FlightSink
+from flight.offboard.sinks import FlightSink
 from flight.trajectory.polynomials import Trajectory
 
 __all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
@@ -267,7 +267,7 @@ def fly(
 
     ``on_flight`` receives the flight object before it starts (the CLI uses
     it to route Ctrl-C to :attr:`OffboardFlight.interrupt_requested`);
-    ``sinks`` receive the flight live (:mod:`flight.sinks`).
+    ``sinks`` receive the flight live (:mod:`flight.offboard.sinks`).
 
     Raises
     ------

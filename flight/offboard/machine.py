@@ -102,7 +102,7 @@ class OffboardFlight(PhaseSteps):
         Called after every control tick with the phase, flight time and the
         current position error norm (the CLI's status line); must be cheap.
     sinks:
-        Live consumers of every samples row and event (see :mod:`flight.sinks`).
+        Live consumers of every samples row and event (see :mod:`flight.offboard.sinks`).
     """
 
     def run(self) -> FlightResult:

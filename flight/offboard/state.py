@@ -38,7 +38,7 @@ from flight.offboard.result import (
     Outcome,
     Phase,
 )
-from flight.sinks import FlightSink
+from flight.offboard.sinks import FlightSink
 from flight.trajectory.polynomials import Trajectory
 from flight.vehicle import VehicleProfile
 

@@ -41,7 +41,7 @@ flight twenty times faster than real time is not watched frame by frame anyway."
 
 
 class RerunSink:
-    """A :class:`flight.sinks.FlightSink` streaming the flight into a recording.
+    """A :class:`flight.offboard.sinks.FlightSink` streaming the flight into a recording.
 
     :meth:`sample` and :meth:`event` only append to deques (thread-safe, no
     lock).  Once ``period_s`` of wall time has gone by, :meth:`sample` also
