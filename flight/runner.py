@@ -33,8 +33,9 @@ import yaml
 from flight.control.controllers import GeometricController, PDController
 from flight.errors import ConfigError, LinkTimeout
 from flight.flightplan import FlightPlan, make_flight_plan
-from flight.mavlink.link import MavlinkLink, TlogWriter
+from flight.mavlink.link import MavlinkLink
 from flight.mavlink.signing import load_signing_key
+from flight.mavlink.tlog import TlogWriter
 from flight.mavlink.transport import BUSY_POLL_AVAILABLE, Transport, UdpTransport, open_transport
 from flight.metrics import tracking_errors
 from flight.mission import Mission

@@ -22,8 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flight.mavlink.link import split_frames
-from flight.mavlink.wire import FrameCodec
+from flight.mavlink.wire import FrameCodec, split_frames
 
 if TYPE_CHECKING:
     from sim_vehicle.emulator import EmulatorStats

@@ -1,6 +1,6 @@
 """The MAVLink boundary of the offboard side.
 
-:class:`MavlinkLink` turns datagrams into domain events and domain commands
+:class:`MavlinkLink` turns datagrams into domain events (:mod:`flight.mavlink.events`) and domain commands
 into MAVLink 2 packets; no other module of :mod:`flight` sees a pymavlink
 message.  Frames change here and only here (through :mod:`flight.frames`):
 everything above speaks ENU/FLU, everything on the wire is NED/FRD.
@@ -8,18 +8,16 @@ everything above speaks ENU/FLU, everything on the wire is NED/FRD.
 Outgoing packets are queued and leave in one datagram per :meth:`flush`, as
 PX4 itself batches packets per UDP datagram; receivers parse a byte stream, so
 any MAVLink peer accepts this.  Every packet in both directions is written to
-the run's ``.tlog`` (8-byte big-endian Unix microseconds, then the packet),
-which pymavlink's ``mavlogdump.py`` reads.
+the run's ``.tlog`` (:mod:`flight.mavlink.tlog`), which pymavlink's ``mavlogdump.py`` reads.
 """
 
 from __future__ import annotations
 
 import math
 import select
-import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, BinaryIO
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -34,36 +32,27 @@ from flight.frames import (
     quaternion_from_euler,
     quaternion_ned_frd_to_enu_flu,
 )
+from flight.mavlink.events import (
+    MAV_CMD_SET_MESSAGE_INTERVAL,
+    AttitudeReport,
+    CommandAck,
+    Event,
+    Heartbeat,
+    LandedState,
+    LocalPosition,
+    MocapPose,
+    ParamValue,
+    StatusText,
+    SysStatus,
+    TickRequest,
+)
 from flight.mavlink.signing import configure_signing
+from flight.mavlink.tlog import TlogWriter
 from flight.mavlink.transport import Transport
 from flight.mavlink.wire import FrameCodec, Hot, split_frames
 
-__all__ = [
-    "MAV_CMD_COMPONENT_ARM_DISARM",
-    "MAV_CMD_DO_SET_MODE",
-    "MAV_CMD_REQUEST_MESSAGE",
-    "MAV_CMD_SET_MESSAGE_INTERVAL",
-    "AttitudeReport",
-    "CommandAck",
-    "Event",
-    "Heartbeat",
-    "LandedState",
-    "LinkStats",
-    "LocalPosition",
-    "MavlinkLink",
-    "MocapPose",
-    "ParamValue",
-    "StatusText",
-    "SysStatus",
-    "TickRequest",
-    "TlogWriter",
-    "split_frames",
-]
+__all__ = ["LinkStats", "MavlinkLink", "wait_for"]
 
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
 _MAV_PARAM_TYPE_REAL32 = 9
 _MAV_FRAME_LOCAL_NED, _MAV_FRAME_BODY_FRD, _MAV_FRAME_LOCAL_FRD = 1, 12, 20
 _MAV_ESTIMATOR_TYPE_VISION, _MAV_ESTIMATOR_TYPE_AUTOPILOT = 2, 8
@@ -92,133 +81,7 @@ def _wire_values(msg: Any) -> tuple[Any, ...]:
     return tuple(values)
 
 
-@dataclass(frozen=True, slots=True)
-class Heartbeat:
-    """HEARTBEAT of the vehicle's autopilot."""
-
-    system_id: int
-    component_id: int
-    vehicle_type: int
-    autopilot: int
-    base_mode: int
-    custom_mode: int
-    system_status: int
-
-    @property
-    def armed(self) -> bool:
-        """MAV_MODE_FLAG_SAFETY_ARMED (128) is set."""
-        return bool(self.base_mode & 128)
-
-    @property
-    def px4_main_mode(self) -> int:
-        """PX4 main mode from ``custom_mode`` (6 = OFFBOARD)."""
-        return (self.custom_mode >> 16) & 0xFF
-
-    @property
-    def px4_sub_mode(self) -> int:
-        """PX4 sub-mode from ``custom_mode`` (AUTO: 6 = LAND)."""
-        return (self.custom_mode >> 24) & 0xFF
-
-
-@dataclass(frozen=True, slots=True)
-class MocapPose:
-    """ATT_POS_MOCAP, converted to ENU/FLU.  ``capture_time_s`` is on the sender's clock."""
-
-    capture_time_s: float
-    position_m: Vector3
-    attitude: Quaternion
-
-
-@dataclass(frozen=True, slots=True)
-class CommandAck:
-    """COMMAND_ACK: ``command`` (MAV_CMD) answered with ``result`` (MAV_RESULT)."""
-
-    command: int
-    result: int
-
-
-@dataclass(frozen=True, slots=True)
-class TickRequest:
-    """A TIMESYNC request (tc1 = 0) from the vehicle.
-
-    From a lockstep emulator this is the clock edge: simulated time
-    ``time_ns`` has been reached and the emulator waits for the reply.
-    """
-
-    time_ns: int
-
-
-@dataclass(frozen=True, slots=True)
-class LandedState:
-    """EXTENDED_SYS_STATE.landed_state: 1 on ground, 2 in air, 3 taking off, 4 landing."""
-
-    state: int
-
-
-@dataclass(frozen=True, slots=True)
-class SysStatus:
-    """SYS_STATUS health and battery (voltage in V, remaining in %, -1 if unknown).
-
-    ``sensors_present`` and ``sensors_health`` are MAV_SYS_STATUS_SENSOR
-    bitmasks; bit 28 (268435456, PREARM_CHECK) healthy means "armable".
-    """
-
-    sensors_health: int
-    battery_voltage_v: float
-    battery_remaining_pct: int
-    sensors_present: int = 0
-
-    @property
-    def reports_prearm(self) -> bool:
-        """The autopilot reports its pre-arm checks (PX4 and ArduPilot do)."""
-        return bool(self.sensors_present & _PREARM_CHECK)
-
-    @property
-    def armable(self) -> bool:
-        """Pre-arm checks pass (True too if the autopilot does not report them)."""
-        return not self.reports_prearm or bool(self.sensors_health & _PREARM_CHECK)
-
-
-_PREARM_CHECK = 268435456
 _MAVLINK_UNKNOWN = -2  # pymavlink's id for a frame of an undefined message
-
-
-@dataclass(frozen=True, slots=True)
-class ParamValue:
-    """PARAM_VALUE: one parameter of the autopilot (``value`` as the float on the wire)."""
-
-    name: str
-    value: float
-    param_type: int
-
-
-@dataclass(frozen=True, slots=True)
-class LocalPosition:
-    """LOCAL_POSITION_NED, converted to ENU."""
-
-    time_s: float
-    position_m: Vector3
-    velocity_m_s: Vector3
-
-
-@dataclass(frozen=True, slots=True)
-class AttitudeReport:
-    """ATTITUDE_QUATERNION, converted to FLU body in ENU."""
-
-    time_s: float
-    attitude: Quaternion
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText:
-    """STATUSTEXT from the vehicle."""
-
-    severity: int
-    text: str
-
-
-Event = (Heartbeat | MocapPose | CommandAck | TickRequest | LandedState | SysStatus | LocalPosition | AttitudeReport
-         | StatusText | ParamValue)
 
 
 @dataclass(slots=True)
@@ -234,38 +97,6 @@ class LinkStats:
     unsigned_rejected: int = 0
     bad_signatures: int = 0
     pose_datagrams: int = 0
-
-
-class TlogWriter:
-    """Writes MAVLink packets in the ``.tlog`` format pymavlink reads.
-
-    Parameters
-    ----------
-    stream:
-        A binary file open for writing.
-    timestamp_us:
-        Returns the record's Unix time in microseconds.
-    """
-
-    _HEADER = struct.Struct(">Q")
-
-    def __init__(self, stream: BinaryIO, timestamp_us: Callable[[], int]) -> None:
-        self._stream = stream
-        self._timestamp_us = timestamp_us
-
-    def write(self, packet: bytes) -> None:
-        """Append one packet with the current timestamp."""
-        self._stream.write(self._HEADER.pack(self._timestamp_us()) + packet)
-
-    def write_many(self, packets: list[bytes]) -> None:
-        """Append packets that crossed at the same moment (one datagram), each with the current timestamp."""
-        if packets:
-            header = self._HEADER.pack(self._timestamp_us())
-            self._stream.write(header + header.join(packets))
-
-    def close(self) -> None:
-        """Flush and close the file."""
-        self._stream.close()
 
 
 class MavlinkLink:
@@ -597,7 +428,6 @@ class MavlinkLink:
         self._transport.close()
         if self._pose_transport is not None:
             self._pose_transport.close()
-
 
 
 def wait_for(link: MavlinkLink, timeout_s: float) -> list[Event]:

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 from flight.errors import CommandRejected
 from flight.mavlink.autopilots import MESSAGE_NAMES, AutopilotProfile
-from flight.mavlink.link import MAV_CMD_SET_MESSAGE_INTERVAL, CommandAck, MavlinkLink, ParamValue
+from flight.mavlink.events import MAV_CMD_SET_MESSAGE_INTERVAL, CommandAck, ParamValue
+from flight.mavlink.link import MavlinkLink
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 
 __all__ = ["SetupSequence"]

@@ -12,9 +12,7 @@ import numpy as np
 from flight.control.controllers import AttitudeCommand
 from flight.control.estimation import EstimatedState
 from flight.mavlink.autopilots import climb_rate_thrust
-from flight.mavlink.link import (
-    MAV_CMD_DO_SET_MODE,
-)
+from flight.mavlink.events import MAV_CMD_DO_SET_MODE
 from flight.offboard.preflight import (
     format_fence,
     format_point,

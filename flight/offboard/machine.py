@@ -52,7 +52,7 @@ import numpy as np
 
 from flight.errors import LinkTimeout
 from flight.frames import Quaternion
-from flight.mavlink.link import (
+from flight.mavlink.events import (
     AttitudeReport,
     CommandAck,
     Event,

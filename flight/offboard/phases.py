@@ -12,10 +12,7 @@ from dataclasses import dataclass
 from flight.control.estimation import EstimatorConfig, PoseEstimator
 from flight.errors import CommandRejected, ConfigError, LinkTimeout
 from flight.mavlink.autopilots import AutopilotProfile, resolve_profile
-from flight.mavlink.link import (
-    MAV_CMD_COMPONENT_ARM_DISARM,
-    MAV_CMD_DO_SET_MODE,
-)
+from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from flight.mavlink.setup import SetupSequence
 from flight.offboard.control_loop import ControlLoop
 from flight.offboard.preflight import (

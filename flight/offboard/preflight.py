@@ -15,7 +15,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from flight.mavlink.link import SysStatus
+from flight.mavlink.events import SysStatus
 from flight.trajectory.polynomials import Trajectory
 from flight.vehicle import VehicleProfile
 

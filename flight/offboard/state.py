@@ -18,14 +18,14 @@ from flight.control.estimation import PoseEstimator
 from flight.errors import LinkTimeout
 from flight.frames import Quaternion
 from flight.mavlink.autopilots import AutopilotProfile
-from flight.mavlink.link import (
+from flight.mavlink.events import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_SET_MESSAGE_INTERVAL,
     Heartbeat,
-    MavlinkLink,
     SysStatus,
 )
+from flight.mavlink.link import MavlinkLink
 from flight.mavlink.setup import SetupSequence
 from flight.offboard.clock import Clock, MonotonicClock
 from flight.offboard.config import FlightConfig, SafetyOptions

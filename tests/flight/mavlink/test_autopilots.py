@@ -20,7 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flight.errors import ConfigError, LinkTimeout
 from flight.frames import quaternion_from_euler
 from flight.mavlink.autopilots import ARDUPILOT, PX4, climb_rate_thrust, resolve_profile
-from flight.mavlink.link import MavlinkLink, MocapPose, ParamValue, SysStatus
+from flight.mavlink.events import MocapPose, ParamValue, SysStatus
+from flight.mavlink.link import MavlinkLink
 from flight.mavlink.signing import load_signing_key
 from flight.mavlink.transport import TcpTransport, complete_frames, memory_pair
 

@@ -20,21 +20,20 @@ from scipy.spatial.transform import Rotation
 
 from flight.errors import ConfigError, LinkTimeout
 from flight.mavlink import transport as transport_module
-from flight.mavlink.link import (
+from flight.mavlink.events import (
     AttitudeReport,
     CommandAck,
     Heartbeat,
     LandedState,
     LocalPosition,
-    MavlinkLink,
     MocapPose,
     StatusText,
     SysStatus,
     TickRequest,
-    TlogWriter,
-    wait_for,
 )
+from flight.mavlink.link import MavlinkLink, wait_for
 from flight.mavlink.signing import configure_signing
+from flight.mavlink.tlog import TlogWriter
 from flight.mavlink.transport import UdpTransport, memory_pair, parse_address
 
 WAIT_S = 2.0  # upper bound for a loopback datagram; never reached when things work

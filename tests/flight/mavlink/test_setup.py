@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flight.errors import LinkTimeout
 from flight.files import load_vehicle
 from flight.mavlink.autopilots import ARDUPILOT, PX4, AutopilotProfile
-from flight.mavlink.link import MAV_CMD_SET_MESSAGE_INTERVAL, CommandAck, MavlinkLink, ParamValue
+from flight.mavlink.events import MAV_CMD_SET_MESSAGE_INTERVAL, CommandAck, ParamValue
+from flight.mavlink.link import MavlinkLink
 from flight.mavlink.setup import SetupSequence
 from flight.mavlink.transport import MemoryTransport, memory_pair
 
