@@ -23,7 +23,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flight.trajectory.polynomials import KINDS, Trajectory, build, segment_times_from_speed
+from flight.trajectory.piecewise import KINDS, Trajectory
+from flight.trajectory.polynomials import build, segment_times_from_speed
 
 SEGMENTS = (10, 100, 1000, 10000)
 DENSE_LIMIT = 1000

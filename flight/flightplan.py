@@ -30,7 +30,8 @@ from flight.planning.search import RouteResult, check_waypoints_free, plan_route
 from flight.planning.simplify import first_collision
 from flight.planning.waypoints import chord_filter_indices, remove_duplicates, seed_filter_indices
 from flight.planning.world import World
-from flight.trajectory.polynomials import Trajectory, segment_times_from_speed
+from flight.trajectory.piecewise import Trajectory
+from flight.trajectory.polynomials import segment_times_from_speed
 from flight.trajectory.timing import fit_to_vehicle, segment_times_for_vehicle, trajectory_summary
 
 __all__ = ["FlightPlan", "make_flight_plan"]

@@ -44,7 +44,7 @@ from flight.offboard.config import FlightConfig, SafetyOptions
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
 from flight.offboard.sinks import FlightSink
-from flight.trajectory.polynomials import Trajectory
+from flight.trajectory.piecewise import Trajectory
 
 __all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
 

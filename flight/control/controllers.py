@@ -28,7 +28,7 @@ from typing import Protocol
 
 from flight.control.estimation import EstimatedState
 from flight.frames import Vector3
-from flight.trajectory.polynomials import Setpoint
+from flight.trajectory.piecewise import Setpoint
 from flight.vehicle import GRAVITY_M_S2
 
 __all__ = [

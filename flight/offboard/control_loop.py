@@ -27,7 +27,8 @@ from flight.offboard.result import (
     Phase,
 )
 from flight.offboard.state import FlightState
-from flight.trajectory.polynomials import Setpoint, quintic
+from flight.trajectory.piecewise import Setpoint
+from flight.trajectory.polynomials import quintic
 from flight.vehicle import GRAVITY_M_S2
 
 __all__ = ["ControlLoop"]

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from flight.mavlink.events import SysStatus
-from flight.trajectory.polynomials import Trajectory
+from flight.trajectory.piecewise import Trajectory
 from flight.vehicle import VehicleProfile
 
 __all__ = ["Fence", "PoseStreamStats", "format_fence", "format_point", "inside_fence", "preflight_checks", "rate_problem"]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flight.trajectory.polynomials import Trajectory
+from flight.trajectory.piecewise import Trajectory
 
 __all__ = ["AIRBORNE", "BEFORE_ARMING", "FLAG_COASTING", "FLAG_FAILSAFE", "FLAG_SATURATED", "FLYING", "SAMPLE_COLUMNS", "FlightResult", "Outcome", "Phase"]
 

@@ -39,7 +39,7 @@ from flight.offboard.result import (
     Phase,
 )
 from flight.offboard.sinks import FlightSink
-from flight.trajectory.polynomials import Trajectory
+from flight.trajectory.piecewise import Trajectory
 from flight.vehicle import VehicleProfile
 
 __all__ = ["FlightState"]

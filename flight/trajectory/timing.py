@@ -34,7 +34,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from flight.errors import InfeasibleTrajectory
 from flight.frames import Vector3
-from flight.trajectory.polynomials import Trajectory, build, segment_times_from_speed
+from flight.trajectory.piecewise import Trajectory
+from flight.trajectory.polynomials import build, segment_times_from_speed
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 
 __all__ = [

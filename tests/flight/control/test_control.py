@@ -20,7 +20,7 @@ from flight.control.controllers import (
 )
 from flight.control.estimation import EstimatedState
 from flight.frames import quaternion_from_euler, rotate_vector
-from flight.trajectory.polynomials import Setpoint
+from flight.trajectory.piecewise import Setpoint
 from tests.strategies import angles_rad, finite_vectors
 
 G = 9.81

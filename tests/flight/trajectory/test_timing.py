@@ -11,7 +11,8 @@ import pytest
 
 from flight.errors import InfeasibleTrajectory
 from flight.files import load_vehicle
-from flight.trajectory.polynomials import KINDS, build, quintic, segment_times_from_speed
+from flight.trajectory.piecewise import KINDS
+from flight.trajectory.polynomials import build, quintic, segment_times_from_speed
 from flight.trajectory.timing import (
     check_feasibility,
     fit_to_vehicle,

@@ -7,16 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flight.trajectory.polynomials import (
-    KINDS,
-    Setpoint,
-    Trajectory,
-    build,
-    cubic,
-    minsnap,
-    quintic,
-    segment_times_from_speed,
-)
+from flight.trajectory.piecewise import KINDS, Setpoint, Trajectory
+from flight.trajectory.polynomials import build, cubic, minsnap, quintic, segment_times_from_speed
 
 ZIGZAG = np.array([[0, 0, 1], [1, 1, 1], [2, 0, 1.5], [3, 1, 1], [4, 0, 2], [5, 1, 1]], float)
 
