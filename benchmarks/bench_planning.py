@@ -30,8 +30,9 @@ import time
 import numpy as np
 from skimage.graph import MCP_Geometric
 
+from flight.planning.kernels import compile_kernels, search_voxels
 from flight.planning.occupancy import OccupancyGrid
-from flight.planning.search import compile_kernels, plan, search_voxels
+from flight.planning.search import plan
 from flight.planning.world import Block, World
 
 RESOLUTION_M = 0.1

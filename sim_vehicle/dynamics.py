@@ -60,7 +60,7 @@ __all__ = [
 ]
 
 MIN_PHYSICS_RATE_HZ = 500.0
-"""Slowest physics rate accepted, Hz (the issue's floor; the attitude loop is tuned for it)."""
+"""Slowest physics rate accepted, Hz (the floor the attitude loop is tuned for)."""
 
 # Layout of the parameter array handed to the kernel.
 # mass, gravity, inertia xyz, drag xyz, wind xyz, rotor offset d, yaw torque per thrust,

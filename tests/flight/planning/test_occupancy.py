@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from flight.planning.kernels import lattice_offsets
 from flight.planning.occupancy import OccupancyGrid, segment_box_distance_m
-from flight.planning.search import lattice_offsets
 from flight.planning.world import Block, World
 
 

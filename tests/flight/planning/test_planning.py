@@ -17,15 +17,9 @@ from skimage.graph import MCP_Geometric
 
 from flight.errors import PlanningError
 from flight.files import load_world
+from flight.planning.kernels import lattice_offsets, search_voxels
 from flight.planning.occupancy import OccupancyGrid
-from flight.planning.search import (
-    astar,
-    dijkstra,
-    lattice_offsets,
-    plan,
-    plan_route,
-    search_voxels,
-)
+from flight.planning.search import astar, dijkstra, plan, plan_route
 from flight.planning.simplify import check_waypoints_free
 from flight.planning.world import Block, World
 from tests.box_geometry import min_distance_to_boxes
