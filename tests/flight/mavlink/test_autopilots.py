@@ -23,7 +23,8 @@ from flight.mavlink.autopilots import ARDUPILOT, PX4, climb_rate_thrust, resolve
 from flight.mavlink.events import MocapPose, ParamValue, SysStatus
 from flight.mavlink.link import MavlinkLink
 from flight.mavlink.signing import load_signing_key
-from flight.mavlink.transport import TcpTransport, complete_frames, memory_pair
+from flight.mavlink.streams import TcpTransport, complete_frames
+from flight.mavlink.transport import memory_pair
 
 H = math.sqrt(0.5)
 
