@@ -4,7 +4,7 @@ A signed frame carries a 13-byte trailer (link id, a 48-bit timestamp in 10 us
 units since 2015-01-01, and the first 48 bits of SHA-256 over key, header,
 payload, CRC, link id and timestamp).  Timestamps must strictly increase per
 ``(link id, system, component)``; pymavlink's codec checks both and raises on
-failure, which :mod:`flight.mavlink.link` and :mod:`sim_vehicle.server` count.
+failure, which :mod:`flight.mavlink.link` and :mod:`sim_vehicle.messages` count.
 
 Key files (``--signing-key FILE`` on ``flight`` and ``sim-vehicle``):
 
