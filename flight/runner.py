@@ -6,9 +6,11 @@ opens the UDP link, and writes::
 
     RUN_DIR/mission.yaml   the mission as flown (vehicle and emulator resolved)
     RUN_DIR/plan.json      world, planned path, waypoints, trajectory samples (``flight plan --json``)
-    RUN_DIR/samples.csv    one row per control tick (columns: offboard.SAMPLE_COLUMNS)
+    RUN_DIR/samples.csv    one row per control tick (columns: offboard.SAMPLE_COLUMNS), appended as it flies
+    RUN_DIR/events.jsonl   one event per line ({"t_s", "event"}), appended as it flies
     RUN_DIR/traffic.tlog   every MAVLink packet both ways (pymavlink's mavlogdump.py reads it)
-    RUN_DIR/summary.json   outcome, Tables I-II numbers, events, link counters
+    RUN_DIR/summary.json   outcome, Tables I-II numbers, events, link counters (written last:
+                           without it, flight.runlog.read_summary rebuilds one from the others)
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Self
 
-import numpy as np
 import yaml
 
 from flight.control.controllers import GeometricController, PDController
@@ -44,6 +45,7 @@ from flight.offboard.config import FlightConfig, SafetyOptions
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
 from flight.offboard.sinks import FlightSink
+from flight.runlog import RunLog
 from flight.trajectory.piecewise import Trajectory
 
 __all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
@@ -295,20 +297,30 @@ def fly(
     fence = tuple(plan.world.bounds_m) if plan.world is not None else tuple(mission.vehicle.flight_volume_m)
     _write_mission(run_dir, mission, emulator)
     _write_plan(run_dir, mission, plan)
-    for sink in sinks:
+    # The run log writes samples.csv and events.jsonl as the flight goes, so that a process
+    # killed mid-flight leaves them readable (flight.runlog); summary.json comes last.
+    runlog = RunLog(run_dir)
+    flight_sinks = (runlog, *sinks)
+    for sink in flight_sinks:
         sink.start(mission, plan)
     wall_origin_us = int(time.time() * 1e6)
-    with open(run_dir / "traffic.tlog", "wb") as tlog_file:
-        if emulator is not None:
-            with emulator:
-                udp = UdpTransport.connect(*_host_port(emulator.address))
-                if emulator.handoff == "busy-poll":
-                    udp.busy_poll_s = BUSY_POLL_S
-                result = _fly_over(mission, trajectory, udp, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
-        else:
-            assert options.connect is not None
-            transport = open_transport(options.connect)
-            result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight, sinks, fence)
+    try:
+        with open(run_dir / "traffic.tlog", "wb") as tlog_file:
+            if emulator is not None:
+                with emulator:
+                    udp = UdpTransport.connect(*_host_port(emulator.address))
+                    if emulator.handoff == "busy-poll":
+                        udp.busy_poll_s = BUSY_POLL_S
+                    result = _fly_over(mission, trajectory, udp, options, tlog_file, wall_origin_us, on_tick, on_flight,
+                                       flight_sinks, fence)
+            else:
+                assert options.connect is not None
+                transport = open_transport(options.connect)
+                result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight,
+                                   flight_sinks, fence)
+        runlog.finish(result)
+    finally:
+        runlog.close()
     summary = _write_results(run_dir, mission, trajectory, result)
     for sink in sinks:
         sink.finish(result)
@@ -406,12 +418,11 @@ def _write_plan(run_dir: Path, mission: Mission, plan: FlightPlan) -> None:
 
 def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, result: FlightResult) -> dict[str, Any]:
     samples = result.samples
-    header = ",".join(SAMPLE_COLUMNS)
-    np.savetxt(run_dir / "samples.csv", samples.reshape(-1, len(SAMPLE_COLUMNS)), delimiter=",", header=header, comments="", fmt="%.9g")
     errors = tracking_errors(samples.reshape(-1, len(SAMPLE_COLUMNS)), SAMPLE_COLUMNS)
     duration = float(samples[-1, 0] - samples[0, 0]) if len(samples) else 0.0
     summary: dict[str, Any] = {
         "mission": mission.name,
+        "complete": True,
         "completed": result.outcome.completed,
         "outcome": result.outcome.name,
         "outcome_message": result.outcome.value,
