@@ -11,16 +11,46 @@ same lag (about 5 against 14 mm/s here, with 2 mm mocap noise); the bias
 learns what the input misses (an unknown mass, lift lost in a tilt).  The
 filter handles irregular sample intervals and coasts through short dropouts
 by prediction.  How long it may coast is the caller's policy (see ``age_s``).
+
+Not every pose is fused: :meth:`PoseEstimator.update` says what it did with
+each (:class:`PoseVerdict`).  Time is the capture stamp, never arrival order:
+a pose not newer than the last one used (a duplicated or reordered packet, a
+replayed frame) is ``STALE`` and ignored.  A pose exactly equal, position and
+attitude, to the one before it is ``FROZEN`` and not fused: a noisy tracker
+never repeats itself to the last bit, so a repeat is a stuck source (the same
+pose sent with fresh stamps) and is treated as a dropout, coasted through and,
+if long, the caller's pose timeout.  A pose outside the innovation gate is an
+``OUTLIER``: farther from the prediction than ``gate_sigmas`` standard
+deviations of the innovation (the filter's predicted position covariance plus
+the measurement noise) and than ``gate_floor_m``, or farther from the last
+fused position than the vehicle can fly since then (``max_speed_m_s``).
+
+A jump of the pose source (every later sample offset the same way: a tracker
+re-calibrated, a rigid body re-identified) is rejected at first like an
+outlier, but not forever: once the rejected samples have agreed with each
+other (one offset, within ``relock_consistency_m``) for ``relock_after_s``,
+the filter is moved onto them (``RELOCKED``, the offset in
+:attr:`PoseEstimator.last_relock_offset_m`).  Refusing them for good would
+leave the loop on a prediction that only drifts, which ends in the pose
+timeout; re-locking keeps the loop closed on what the source now says, and
+the caller decides what a frame that moved means for the flight (the offboard
+loop lands from where the vehicle is, see :mod:`flight.offboard.machine`).
+``relock_after_s`` is shorter than the offboard loop's pose timeout, so a jump
+re-locks before it would fail safe as pose lost.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 
 from flight.frames import Quaternion, Vector3, euler_from_quaternion
 
-__all__ = ["EstimatedState", "EstimatorConfig", "PoseEstimator"]
+__all__ = ["EstimatedState", "EstimatorConfig", "PoseEstimator", "PoseVerdict"]
+
+# Capture stamps are sums of float steps: within this, a span has reached its length.
+_TIME_TOLERANCE_S = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,12 +73,56 @@ class EstimatorConfig:
         and no input is the plain constant-velocity filter.
     initial_bias_m_s2:
         Standard deviation of the bias before the first pose, m/s^2.
+    gate_sigmas:
+        A pose farther from the prediction than this many standard deviations
+        of the innovation (and than ``gate_floor_m``) is an outlier; ``inf``
+        turns the gate off (an autopilot's estimate, already gated by its own
+        filter, whose resets are deliberate).
+    gate_floor_m:
+        Innovations up to this size are always fused, m: the gate never
+        rejects what model error alone can explain, so a clean stream is never
+        cut.
+    max_speed_m_s:
+        No vehicle flies faster: a pose farther from the last fused position
+        than this speed times the time since, plus ``gate_floor_m``, is an
+        outlier whatever the covariance says (after a long gap it has grown), m/s.
+    relock_after_s:
+        Rejected poses that agree on one offset for this long re-lock the
+        filter onto them, s (on the capture clock).
+    relock_consistency_m:
+        How far the offsets of a run of rejected poses may stray from its
+        first one and still count as one jump, m.
+    reject_repeats:
+        Treat a pose exactly equal to the one before it as a frozen source (a
+        noisy tracker never repeats itself); off for a source that may
+        legitimately repeat (an autopilot's estimate published faster than it
+        is computed, a noiseless simulator truth at rest).
     """
 
     measurement_noise_m: float = 0.003
     acceleration_noise_m_s2: float = 0.5
     bias_noise_m_s2_per_sqrt_s: float = 0.1
     initial_bias_m_s2: float = 1.0
+    gate_sigmas: float = 10.0
+    gate_floor_m: float = 0.05
+    max_speed_m_s: float = 50.0
+    relock_after_s: float = 0.2
+    relock_consistency_m: float = 0.03
+    reject_repeats: bool = True
+
+
+class PoseVerdict(enum.Enum):
+    """What :meth:`PoseEstimator.update` did with one pose."""
+
+    FUSED = "fused"
+    STALE = "stale"
+    """Capture time not newer than the last pose used: a duplicate, a reordered or replayed frame; ignored."""
+    FROZEN = "frozen"
+    """Exactly the pose before it again: a stuck source; not fused (a dropout)."""
+    OUTLIER = "outlier"
+    """Outside the innovation gate or the physical bound; not fused."""
+    RELOCKED = "relocked"
+    """The end of a run of rejected poses that agreed on one offset: the filter moved onto them, then fused."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +177,18 @@ class _Filter:
         self.p00, self.p01, self.p02 = position_var, 0.0, 0.0
         self.p11, self.p12 = velocity_var, 0.0
         self.p22 = bias_var
+
+    def predicted(self, dt: float, q: float, u: Vector3) -> tuple[float, float, float, float]:
+        """Position predicted ``dt`` ahead under input ``u``, and its variance per axis (before a correction)."""
+        h = 0.5 * dt * dt
+        ax, ay, az = u[0] + self.bx, u[1] + self.by, u[2] + self.bz
+        a, b, c, d, e, f = self.p00, self.p01, self.p02, self.p11, self.p12, self.p22
+        fp00 = a + dt * b + h * c
+        fp01 = b + dt * d + h * e
+        fp02 = c + dt * e + h * f
+        var = fp00 + dt * fp01 + h * fp02 + q * h * h
+        return (self.px + self.vx * dt + ax * h, self.py + self.vy * dt + ay * h,
+                self.pz + self.vz * dt + az * h, var)
 
     def step(self, dt: float, q: float, qb: float, r: float, z: Vector3, u: Vector3) -> None:
         """Predict over ``dt`` under input ``u``, then correct with position ``z``.
@@ -161,6 +247,13 @@ class PoseEstimator:
         self._last_receive_s = 0.0
         self._attitude: Quaternion = (1.0, 0.0, 0.0, 0.0)
         self._yaw_rad = 0.0
+        self._previous: tuple[Vector3, Quaternion] | None = None  # the last pose received, fused or not
+        self._newest_capture_s = -math.inf  # the newest capture seen, fused or not
+        # A run of rejected poses that may be a jump: its first capture time, offset and count.
+        self._run_start_s = 0.0
+        self._run_offset: Vector3 | None = None
+        self._run_count = 0
+        self._relock_offset: Vector3 = (0.0, 0.0, 0.0)
 
     @property
     def config(self) -> EstimatorConfig:
@@ -178,12 +271,17 @@ class PoseEstimator:
 
     @property
     def last_receive_s(self) -> float:
-        """Offboard-clock time the last pose arrived, s."""
+        """Offboard-clock time the last fused pose arrived, s."""
         return self._last_receive_s
 
+    @property
+    def last_relock_offset_m(self) -> Vector3:
+        """How far the last re-lock moved the estimate, ENU m (zero before any)."""
+        return self._relock_offset
+
     def update(self, capture_time_s: float, receive_time_s: float, position_m: Vector3, attitude: Quaternion,
-               acceleration_m_s2: Vector3 = (0.0, 0.0, 0.0)) -> None:
-        """Fuse one pose.
+               acceleration_m_s2: Vector3 = (0.0, 0.0, 0.0)) -> PoseVerdict:
+        """Fuse one pose, unless it is stale, frozen or an outlier (see the module's docstring).
 
         Parameters
         ----------
@@ -200,22 +298,65 @@ class PoseEstimator:
             The acceleration the caller expects the vehicle to have had since
             the previous pose (ENU, m/s^2; for the offboard loop, that of its
             last thrust command), the filter's input.  Zero without one.
+
+        Returns
+        -------
+        PoseVerdict
+            What was done with the pose.
         """
         cfg = self._config
         r = cfg.measurement_noise_m * cfg.measurement_noise_m
         q = cfg.acceleration_noise_m_s2 * cfg.acceleration_noise_m_s2
         qb = cfg.bias_noise_m_s2_per_sqrt_s * cfg.bias_noise_m_s2_per_sqrt_s
-        if self._filter is None:
+        f = self._filter
+        if f is None:
             self._filter = _Filter(position_m, 1.0, r, cfg.initial_bias_m_s2 * cfg.initial_bias_m_s2)
-        else:
-            dt = capture_time_s - self._last_capture_s
-            if dt <= 0.0:
-                return  # stale or duplicated sample: ignore, never rewind
-            self._filter.step(dt, q, qb, r, position_m, acceleration_m_s2)
+            self._accept(capture_time_s, receive_time_s, position_m, attitude)
+            return PoseVerdict.FUSED
+        dt = capture_time_s - self._last_capture_s
+        if dt <= 0.0 or capture_time_s <= self._newest_capture_s:
+            return PoseVerdict.STALE  # stale or duplicated sample: ignore, never rewind
+        self._newest_capture_s = capture_time_s
+        previous, self._previous = self._previous, (position_m, attitude)
+        if cfg.reject_repeats and previous == (position_m, attitude):
+            return PoseVerdict.FROZEN
+        verdict = PoseVerdict.FUSED
+        if not math.isinf(cfg.gate_sigmas):
+            px, py, pz, var = f.predicted(dt, q, acceleration_m_s2)
+            offset = (position_m[0] - px, position_m[1] - py, position_m[2] - pz)
+            innovation = math.hypot(*offset)
+            jump = math.hypot(position_m[0] - f.px, position_m[1] - f.py, position_m[2] - f.pz)
+            gate = max(cfg.gate_sigmas * math.sqrt(var + r), cfg.gate_floor_m)
+            if innovation > gate or jump > cfg.max_speed_m_s * dt + cfg.gate_floor_m:
+                if not self._relock_due(capture_time_s, offset):
+                    return PoseVerdict.OUTLIER
+                # A jump of the source: move the filter onto it (the covariance is kept: the
+                # offset is known to the consistency of the run), then fuse as usual.
+                self._relock_offset = offset
+                f.px, f.py, f.pz = f.px + offset[0], f.py + offset[1], f.pz + offset[2]
+                verdict = PoseVerdict.RELOCKED
+            self._run_offset = None
+        f.step(dt, q, qb, r, position_m, acceleration_m_s2)
+        self._accept(capture_time_s, receive_time_s, position_m, attitude)
+        return verdict
+
+    def _accept(self, capture_time_s: float, receive_time_s: float, position_m: Vector3, attitude: Quaternion) -> None:
         self._last_capture_s = capture_time_s
+        self._newest_capture_s = capture_time_s
         self._last_receive_s = receive_time_s
+        self._previous = (position_m, attitude)
         self._attitude = attitude
         self._yaw_rad = euler_from_quaternion(attitude)[2]
+
+    def _relock_due(self, capture_time_s: float, offset: Vector3) -> bool:
+        """Extend (or start) the run of rejected poses with this one; True once it is a jump to re-lock on."""
+        cfg = self._config
+        first = self._run_offset
+        if first is None or math.dist(first, offset) > cfg.relock_consistency_m:
+            self._run_offset, self._run_start_s, self._run_count = offset, capture_time_s, 1
+            return False
+        self._run_count += 1
+        return capture_time_s - self._run_start_s >= cfg.relock_after_s - _TIME_TOLERANCE_S
 
     def estimate(self, time_s: float, acceleration_m_s2: Vector3 = (0.0, 0.0, 0.0)) -> EstimatedState:
         """The state at offboard time ``time_s``, predicted from the last pose.

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from flight.control.estimation import EstimatorConfig, PoseEstimator
+from flight.control.estimation import EstimatorConfig, PoseEstimator, PoseVerdict
 from flight.frames import quaternion_from_euler
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
@@ -301,3 +301,185 @@ def test_that_a_dropout_is_dead_reckoned_on_the_input_plus_the_learned_bias() ->
     np.testing.assert_allclose(est.position_m, p, atol=1e-3)
     np.testing.assert_allclose(est.velocity_m_s, v, atol=0.01)
     assert est.age_s == pytest.approx(0.3)
+
+
+# Outliers, stale and frozen poses, jumps: what the estimator refuses to fuse.
+
+HOVER = np.array([0.3, -0.2, 1.9])
+HOVER_NOISE_M = 0.002  # the emulator's default mocap noise
+
+
+def hover_stream(seconds: float, seed: int) -> list[tuple[float, tuple[float, float, float]]]:
+    """(capture time, noisy position) of a vehicle hovering at HOVER, 100 Hz, seeded."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(0.0, seconds, DT)
+    return [(float(t), tuple(float(v) for v in HOVER + rng.normal(0.0, HOVER_NOISE_M, 3))) for t in times]
+
+
+def fly_stream(estimator: PoseEstimator, stream: list[tuple[float, tuple[float, float, float]]]) -> list[PoseVerdict]:
+    return [estimator.update(t, t, p, LEVEL) for t, p in stream]
+
+
+def test_that_a_30_cm_outlier_in_a_hover_stream_is_rejected_and_the_estimate_stays_within_noise() -> None:
+    # Fixture: 2 s of hover with 2 mm noise; at t = 1.0 s the sample is 0.3 m off in a random direction
+    stream = hover_stream(2.0, 11)
+    direction = np.random.default_rng(12).normal(size=3)
+    k = 100
+    t_out, p_out = stream[k]
+    wild = tuple(float(v) for v in np.array(p_out) + 0.3 * direction / np.linalg.norm(direction))
+    bad = [*stream[:k], (t_out, wild), *stream[k + 1:]]
+    estimator = PoseEstimator()
+
+    # Test
+    verdicts = []
+    errors = []
+    for t, p in bad:
+        verdicts.append(estimator.update(t, t, p, LEVEL))
+        errors.append(float(np.linalg.norm(np.array(estimator.estimate(t).position_m) - HOVER)))
+
+    # Assert: that one sample refused, every other fused, and the estimate never left the noise
+    assert verdicts[k] is PoseVerdict.OUTLIER
+    assert verdicts.count(PoseVerdict.FUSED) == len(bad) - 1
+    assert max(errors[50:]) < 3.0 * HOVER_NOISE_M
+    assert estimator.estimate(2.0).age_s == pytest.approx(2.0 - bad[-1][0])
+
+
+def test_that_duplicated_and_reordered_poses_give_the_estimate_of_the_clean_sequence() -> None:
+    # Fixture: a clean noisy hover stream; the link duplicates every 7th pose and swaps every 13th
+    # pair, so the later of the pair arrives first and the earlier one, late, is stale
+    clean = hover_stream(2.0, 21)
+    arrived: list[tuple[float, tuple[float, float, float]]] = []
+    late: set[int] = set()
+    k = 0
+    while k < len(clean):
+        if k % 13 == 5 and k + 1 < len(clean):
+            arrived += [clean[k + 1], clean[k]]
+            late.add(k)
+            k += 2
+            continue
+        arrived.append(clean[k])
+        if k % 7 == 3:
+            arrived.append(clean[k])
+        k += 1
+    duplicates = len(arrived) - len(clean)
+    faulty, reference = PoseEstimator(), PoseEstimator()
+
+    # Test
+    verdicts = fly_stream(faulty, arrived)
+    fly_stream(reference, [s for i, s in enumerate(clean) if i not in late])
+    full = PoseEstimator()
+    fly_stream(full, clean)
+
+    # Assert: every duplicate and every late pose ignored as stale; the estimate is exactly that of the
+    # clean sequence without the late poses, and within a millimetre of the whole clean sequence's
+    assert verdicts.count(PoseVerdict.STALE) == duplicates + len(late)
+    assert faulty.estimate(2.0) == reference.estimate(2.0)
+    assert math.dist(faulty.estimate(2.0).position_m, full.estimate(2.0).position_m) < 0.001
+
+
+def test_that_a_frozen_source_is_a_dropout_coasted_through() -> None:
+    # Fixture: a vehicle moving at VELOCITY; from t = 1.0 s for 0.3 s the tracker repeats its last
+    # pose with fresh stamps
+    rng = np.random.default_rng(31)
+    times = np.arange(0.0, 2.0, DT)
+    positions = [tuple(float(v) for v in truth(t) + rng.normal(0.0, HOVER_NOISE_M, 3)) for t in times]
+    frozen_from = 100
+    for i in range(frozen_from + 1, frozen_from + 30):
+        positions[i] = positions[frozen_from]
+    estimator = PoseEstimator()
+
+    # Test
+    verdicts = []
+    ages = []
+    for t, p in zip(times, positions, strict=True):
+        verdicts.append(estimator.update(float(t), float(t), p, LEVEL))
+        ages.append(estimator.estimate(float(t)).age_s)
+
+    # Assert: the 29 repeats were not fused, the age grew through them as through a dropout,
+    # and the estimate followed the truth, not the frozen pose
+    assert verdicts[frozen_from + 1:frozen_from + 30] == [PoseVerdict.FROZEN] * 29
+    assert verdicts.count(PoseVerdict.FUSED) == len(times) - 29
+    assert ages[frozen_from + 29] == pytest.approx(0.29)
+    assert ages[frozen_from + 30] == 0.0
+    final = estimator.estimate(float(times[-1]))
+    assert math.dist(final.position_m, tuple(truth(float(times[-1])))) < 3.0 * HOVER_NOISE_M
+
+
+def test_that_an_exact_repeat_is_fused_where_the_source_may_repeat_itself() -> None:
+    # Fixture: an autopilot's estimate publishes one solution twice
+    estimator = PoseEstimator(EstimatorConfig(reject_repeats=False, gate_sigmas=math.inf))
+
+    # Test
+    verdicts = [estimator.update(t, t, (1.0, 1.0, 1.0), LEVEL) for t in (0.0, 0.01, 0.02)]
+
+    # Assert
+    assert verdicts == [PoseVerdict.FUSED] * 3
+
+
+def test_that_a_jump_of_the_source_is_refused_then_relocked_on() -> None:
+    # Fixture: hover; from t = 1.0 s every pose is 0.4 m east and 0.1 m up of where it was
+    stream = hover_stream(2.0, 41)
+    jump = np.array([0.4, 0.0, 0.1])
+    jumped = [(t, tuple(float(v) for v in np.array(p) + (jump if t >= 1.0 - 1e-9 else 0.0))) for t, p in stream]
+    estimator = PoseEstimator()
+
+    # Test
+    verdicts = fly_stream(estimator, jumped)
+
+    # Assert: refused for relock_after_s (0.2 s: 20 poses), re-locked on the 21st, fused after;
+    # the estimate is where the source now says, and the offset is the jump
+    first = 100
+    assert verdicts[first:first + 20] == [PoseVerdict.OUTLIER] * 20
+    assert verdicts[first + 20] is PoseVerdict.RELOCKED
+    assert verdicts[first + 21:] == [PoseVerdict.FUSED] * (len(stream) - first - 21)
+    assert math.dist(estimator.last_relock_offset_m, tuple(jump)) < 0.01
+    assert math.dist(estimator.estimate(2.0).position_m, tuple(HOVER + jump)) < 3.0 * HOVER_NOISE_M
+
+
+def test_that_random_outliers_never_relock() -> None:
+    # Fixture: hover with 10 % of the poses 0.3 m off in a random direction, seeded
+    stream = hover_stream(5.0, 51)
+    rng = np.random.default_rng(52)
+    wild = set()
+    for i in range(10, len(stream)):
+        if rng.random() < 0.1:
+            d = rng.normal(size=3)
+            t, p = stream[i]
+            stream[i] = (t, tuple(float(v) for v in np.array(p) + 0.3 * d / np.linalg.norm(d)))
+            wild.add(i)
+    estimator = PoseEstimator()
+
+    # Test
+    verdicts = fly_stream(estimator, stream)
+
+    # Assert: exactly the wild ones refused, no re-lock, the estimate within noise
+    assert {i for i, v in enumerate(verdicts) if v is PoseVerdict.OUTLIER} == wild
+    assert PoseVerdict.RELOCKED not in verdicts
+    assert math.dist(estimator.estimate(5.0).position_m, tuple(HOVER)) < 3.0 * HOVER_NOISE_M
+
+
+def test_that_after_a_long_gap_the_physical_bound_still_refuses_an_impossible_pose() -> None:
+    # Fixture: hover, then 1 s without poses (the covariance has grown: 10 sigma is metres);
+    # the vehicle cannot fly faster than 1 m/s
+    estimator = PoseEstimator(EstimatorConfig(max_speed_m_s=1.0))
+    fly_stream(estimator, hover_stream(1.0, 61))
+
+    # Test: 1 s later a pose 2 m away, then one 0.5 m away
+    far = estimator.update(2.0, 2.0, tuple(float(v) for v in HOVER + (2.0, 0.0, 0.0)), LEVEL)
+    near = estimator.update(2.01, 2.01, tuple(float(v) for v in HOVER + (0.5, 0.0, 0.0)), LEVEL)
+
+    # Assert: 2 m in 1 s is faster than the vehicle flies; 0.5 m is not, and the covariance admits it
+    assert far is PoseVerdict.OUTLIER
+    assert near is PoseVerdict.FUSED
+
+
+def test_that_without_the_gate_every_newer_pose_is_fused() -> None:
+    # Fixture: the autopilot's estimate as pose: gated by its own filter already
+    estimator = PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False))
+    fly_stream(estimator, hover_stream(1.0, 71))
+
+    # Test: an EKF reset moves it half a metre
+    verdict = estimator.update(1.0, 1.0, tuple(float(v) for v in HOVER + (0.0, 0.0, 0.5)), LEVEL)
+
+    # Assert
+    assert verdict is PoseVerdict.FUSED
