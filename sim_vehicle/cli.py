@@ -16,6 +16,7 @@ from flight.mavlink.signing import load_signing_key
 from flight.mavlink.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from sim_vehicle.autopilot import AutopilotConfig
 from sim_vehicle.dynamics import compile_kernels
+from sim_vehicle.faults import add_link_options, link_config_from_args
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
 
@@ -116,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="fault injection: refuse OFFBOARD / GUIDED(_NOGPS) with this reason")
     parser.add_argument("--link-outage", type=_window, action="append", default=[], metavar="START:DURATION",
                         help="fault injection: drop all traffic both ways in this simulated window (repeatable)")
+    add_link_options(parser)
     parser.add_argument("--battery", type=int, default=95, metavar="PCT", help="battery charge reported in SYS_STATUS")
     parser.add_argument("--mocap-to", default=None, metavar="HOST:PORT",
                         help="send ATT_POS_MOCAP to this UDP address (a separate mocap system) instead of the vehicle link")
@@ -198,6 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             flavour=args.autopilot,
             signing_key=key,
             link_outages=tuple(args.link_outage),
+            link_faults=link_config_from_args(args),
             battery_pct=args.battery,
             seed=args.seed,
             start_position_m=args.start,
@@ -257,6 +260,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{stats.unsigned_rejected} unsigned rejected, {stats.bad_signatures} wrongly signed, "
           f"{stats.vision_received} vision poses in, {stats.peers} peers, {stats.ignored_setpoints} setpoints from "
           f"other peers ignored, {stats.gcs_packets} GCS-link packets in", flush=True)
+    if config.link_faults.active:
+        print(f"sim-vehicle link faults {config.link_faults.describe()}: up {stats.link_up.describe()}; "
+              f"down {stats.link_down.describe()}", flush=True)
     ap, state = server.sim.autopilot, server.sim.state
     print(f"sim-vehicle final state: {'armed' if ap.armed else 'disarmed'}, "
           f"{'on the ground' if state.on_ground else 'in the air'}, z={state.position_m[2]:.3f} m, "

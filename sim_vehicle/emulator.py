@@ -16,6 +16,7 @@ from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
+from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
 
 __all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorStats", "VehicleSim"]
@@ -77,6 +78,8 @@ class EmulatorConfig:
     flavour: str = "px4"
     signing_key: bytes | None = None
     link_outages: tuple[tuple[float, float], ...] = ()
+    link_faults: LinkFaultConfig = field(default_factory=LinkFaultConfig)
+    """Seeded loss, bursts, delay, jitter, reordering, duplication and corruption on the vehicle port."""
     battery_pct: int = 95
 
     @property
@@ -132,6 +135,10 @@ class EmulatorStats:
     """SET_ATTITUDE_TARGET from a peer other than the offboard one, ignored."""
     gcs_packets: int = 0
     """Packets received on the GCS link."""
+    link_up: LinkFaultCounts = field(default_factory=LinkFaultCounts)
+    """What the link faults did to the vehicle port's traffic in (offboard to vehicle)."""
+    link_down: LinkFaultCounts = field(default_factory=LinkFaultCounts)
+    """What the link faults did to the vehicle port's traffic out (vehicle to offboard)."""
 
 
 class VehicleSim:

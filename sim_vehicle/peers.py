@@ -16,15 +16,28 @@ schedule of its own, read without waiting once per tick.
 With a signing key a peer counts only once a packet of its is correctly
 signed, so an unsigned stranger cannot take the link's peer slot.  During a
 scheduled link outage all traffic is dropped both ways.
+
+Link faults (:mod:`sim_vehicle.faults`, ``config.link_faults``) act on the vehicle
+port's traffic, one model per direction, on the port's clock (see
+:meth:`VehiclePort.set_clock`).  In real time they act on whole datagrams.  In
+lockstep the TIMESYNC tick exchange is the simulation's clock, not the radio: the
+tick request and every TIMESYNC from the peer always pass, first in their datagram,
+and the faults act on each of the other MAVLink frames (telemetry, poses, acks in;
+setpoints and commands out), delayed ones leaving or applying at a later tick.  The
+GCS link has no faults.
 """
 
 from __future__ import annotations
 
 import logging
+import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from flight.errors import LinkTimeout
+from flight.mavlink.wire import split_frames
 from sim_vehicle.emulator import MAX_PEERS
+from sim_vehicle.faults import LinkFaults, link_rng
 
 if TYPE_CHECKING:
     from flight.mavlink.transport import UdpTransport
@@ -37,6 +50,20 @@ __all__ = ["GcsPort", "VehiclePort"]
 log = logging.getLogger(__name__)
 
 _GCS_DATAGRAMS_PER_TICK = 64
+_TIMESYNC = 111
+
+# Where a datagram goes once the down faults release it: to the link's peer and the
+# port's other peers (None), to the link's peer alone, or to one address.
+_EVERYONE = None
+_PEER = "peer"
+Destination = tuple[str, int] | str | None
+
+
+def _msg_id(frame: bytes | bytearray) -> int:
+    """The message id of a whole frame (MAVLink 2 or 1)."""
+    if frame[0] == 0xFD:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    return frame[5]
 
 
 class VehiclePort:
@@ -70,6 +97,42 @@ class VehiclePort:
         self._others: dict[tuple[str, int], int] = {}
         self._peer_seen = False  # the link's peer is counted in stats.peers
         self._time_peer_known = False  # a TIMESYNC reply from the vehicle port has been seen
+        faults = sim.config.link_faults
+        seed = sim.config.seed
+        self._up: LinkFaults[tuple[str, int] | None] | None = None
+        self._down: LinkFaults[Destination] | None = None
+        if faults.acts_on("up"):
+            self._up = LinkFaults(faults, link_rng(seed, "up"))
+            self._up.counts = stats.link_up
+        if faults.acts_on("down"):
+            self._down = LinkFaults(faults, link_rng(seed, "down"))
+            self._down.counts = stats.link_down
+        self._frames = False  # lockstep: faults act on frames, the tick exchange passes
+        self._clock: Callable[[], float] = lambda: sim.time_s
+
+    @property
+    def faulty(self) -> bool:
+        """Whether link faults act on this port."""
+        return self._up is not None or self._down is not None
+
+    def set_clock(self, clock: Callable[[], float], *, lockstep: bool) -> None:
+        """The link faults' clock, s, and the mode: in lockstep they act on frames, else on datagrams."""
+        self._clock = clock
+        self._frames = lockstep
+
+    def clock_s(self) -> float:
+        """The link faults' clock now, s."""
+        return self._clock()
+
+    @property
+    def next_due_s(self) -> float:
+        """When a delayed datagram is next due, on the port's clock, s (``inf``: none waits)."""
+        due = math.inf
+        if self._up is not None:
+            due = self._up.next_due_s
+        if self._down is not None:
+            due = min(due, self._down.next_due_s)
+        return due
 
     def in_outage(self) -> bool:
         """Whether a scheduled link outage holds now."""
@@ -83,6 +146,12 @@ class VehiclePort:
             return False
         transport = self.transport
         sender = transport.last_sender if self._serves_others else None  # None: one peer only
+        if self._up is not None:
+            return self._handle_faulty(data, sender)
+        return self._dispatch(data, sender)
+
+    def _dispatch(self, data: bytes, sender: tuple[str, int] | None) -> bool:
+        transport = self.transport
         if sender is not None and self.locked and sender != transport.peer:
             replied = self._handle_other(data, sender)
         else:
@@ -91,20 +160,118 @@ class VehiclePort:
             self._time_peer_known = True
         return replied
 
-    def flush(self) -> None:
-        """Send the link's outbox: to its peer, and the same datagram to the port's other peers."""
+    def flush(self, tick: bytes | None = None) -> None:
+        """Send the link's outbox: to its peer, and the same datagram to the port's other peers.
+
+        ``tick``: the lockstep TIMESYNC request, sent with the outbox (after it; first with link faults).
+        """
         outbox = self.link.outbox
+        if tick is not None:
+            if self._down is not None:
+                self._flush_faulty(tick)
+                return
+            outbox.append(tick)
+        elif self._down is not None:
+            self._flush_faulty(None)
+            return
         if outbox:
             if self._outages and self.in_outage():
                 self._stats.outage_dropped += len(outbox)
             else:
-                datagram = b"".join(outbox)
-                self.transport.send(datagram)
-                if self._others:
-                    send_to = self.transport.send_to
-                    for address in self._others:
-                        send_to(datagram, address)
+                self._send(b"".join(outbox), _EVERYONE)
             outbox.clear()
+
+    def release(self) -> bool:
+        """Send and apply what the link faults hold that is due now; True if it held the awaited tick reply."""
+        now = self._clock()
+        replied = False
+        if self._up is not None:
+            for data, sender in self._up.pop_due(now):
+                replied = self._dispatch(data, sender) or replied
+        if self._down is not None:
+            for data, destination in self._down.pop_due(now):
+                self._send(data, destination)
+        return replied
+
+    def _send(self, datagram: bytes, destination: Destination) -> None:
+        transport = self.transport
+        if destination is _EVERYONE:
+            transport.send(datagram)
+            if self._others:
+                send_to = transport.send_to
+                for address in self._others:
+                    send_to(datagram, address)
+        elif destination == _PEER:
+            transport.send(datagram)
+        elif isinstance(destination, tuple):
+            transport.send_to(datagram, destination)
+
+    def _send_down(self, datagram: bytes, destination: Destination) -> None:
+        """An answer sent at once: through the down faults if there are any."""
+        down = self._down
+        if down is None:
+            self._send(datagram, destination)
+            return
+        now = self._clock()
+        if self._frames:
+            frames, _ = split_frames(datagram)
+            for frame in frames:
+                down.push(bytes(frame), destination, now)
+        else:
+            down.push(datagram, destination, now)
+        for data, where in down.pop_due(now):
+            self._send(data, where)
+
+    def _flush_faulty(self, tick: bytes | None) -> None:
+        """The outbox through the down faults (and the tick, which always passes, first)."""
+        down = self._down
+        assert down is not None
+        outbox = self.link.outbox
+        if self._outages and self.in_outage():
+            self._stats.outage_dropped += len(outbox) + (tick is not None)
+            outbox.clear()
+            return
+        now = self._clock()
+        if self._frames:
+            for frame in outbox:
+                down.push(frame, _EVERYONE, now)
+            outbox.clear()
+            released = down.pop_due(now)
+            datagram = [tick] if tick is not None else []
+            for data, destination in released:
+                if destination is _EVERYONE:
+                    datagram.append(data)
+                else:
+                    self._send(data, destination)
+            if datagram:
+                self._send(b"".join(datagram), _EVERYONE)
+            return
+        if tick is not None:
+            outbox.append(tick)
+        if outbox:
+            down.push(b"".join(outbox), _EVERYONE, now)
+            outbox.clear()
+        for data, destination in down.pop_due(now):
+            self._send(data, destination)
+
+    def _handle_faulty(self, data: bytes, sender: tuple[str, int] | None) -> bool:
+        """A datagram through the up faults (lockstep: frame by frame, the TIMESYNC ones passing first)."""
+        up = self._up
+        assert up is not None
+        now = self._clock()
+        if not self._frames:
+            up.push(data, sender, now)
+            return self.release()
+        frames, garbage = split_frames(data)
+        self._stats.bad_packets += garbage
+        ticks: list[bytes] = []
+        for frame in frames:
+            if _msg_id(frame) == _TIMESYNC:
+                ticks.append(bytes(frame))
+            else:
+                up.push(bytes(frame), sender, now)
+        replied = self._dispatch(b"".join(ticks), sender) if ticks else False
+        return self.release() or replied
 
     def drain(self) -> None:
         """Drop whatever waits on the port (the radio is out)."""
@@ -134,7 +301,7 @@ class VehiclePort:
         answers: list[bytes] = []
         replied = self._inbound.apply(packets, sender, link, answers)
         if answers:
-            self.transport.send(b"".join(answers))
+            self._send_down(b"".join(answers), _PEER)
         return replied
 
     def _handle_other(self, data: bytes, sender: tuple[str, int]) -> bool:
@@ -160,7 +327,7 @@ class VehiclePort:
         echoed = self._inbound.apply(packets, sender, link, answers)
         transport = self.transport
         if answers:
-            transport.send_to(b"".join(answers), sender)
+            self._send_down(b"".join(answers), sender)
         if not echoed or self._time_peer_known:
             return False
         # The first peer to echo a tick follows the emulator's time: it becomes the link's peer.

@@ -23,7 +23,10 @@ vehicle (:mod:`sim_vehicle.emulator`), the codec of every message
 (:mod:`sim_vehicle.inbound`), the telemetry (:mod:`sim_vehicle.telemetry`),
 and the peers of the vehicle port and the GCS link (:mod:`sim_vehicle.peers`).
 Scheduled link outages drop all traffic both ways on every link (fault
-injection for link-loss tests).
+injection for link-loss tests).  Link faults (loss, bursts, delay, jitter,
+reordering, duplication, corruption: :mod:`sim_vehicle.faults`) act on the
+vehicle port (:mod:`sim_vehicle.peers`): in lockstep on simulated time and
+never on the tick exchange, in real time on the emulator's clock.
 """
 
 from __future__ import annotations
@@ -97,6 +100,8 @@ class EmulatorServer:
         self._port = VehiclePort(transport, main, self._inbound, self.sim, self.stats)
         self._gcs = None if gcs is None or gcs_transport is None else GcsPort(
             gcs_transport, gcs, self._inbound, self._telemetry, self.sim, self.stats)
+        if lockstep:
+            self._port.set_clock(lambda: self.sim.time_s, lockstep=True)
         self._peer_silent = False
         self.stop_requested = False
         self.max_height_m = 0.0
@@ -110,6 +115,10 @@ class EmulatorServer:
         """Serve until :attr:`stop_requested`, or until ``duration_s`` of simulated time."""
         port = self._port
         transport = port.transport
+        if not self._lockstep and port.faulty:
+            # Real time: the link faults keep the emulator's clock, s of simulated time.
+            epoch, scale = time.monotonic(), self._speed or 1.0
+            port.set_clock(lambda: (time.monotonic() - epoch) * scale, lockstep=False)
         # Wait for a peer on the vehicle port: in lockstep no reason for time to pass, in real
         # time nothing to serve (unless a GCS link is there: the vehicle runs, as PX4 SITL does).
         while not self.stop_requested and (self._lockstep or self._gcs is None):
@@ -144,13 +153,16 @@ class EmulatorServer:
                 port.drain()
             elif self._lockstep:
                 awaiting = inbound.awaiting_ns = round(sim.time_s * 1e9)
-                outbox.append(pack(111, 0, awaiting))  # TIMESYNC tc1 = 0, ts1 = the simulated time
-                port.flush()
+                port.flush(pack(111, 0, awaiting))  # TIMESYNC tc1 = 0, ts1 = the simulated time
                 self._await_reply(wall_start, tick_s)
             else:
                 # The tick's state belongs to simulated time t: serve the peer until
                 # the wall clock reaches t, then let the tick's messages go.
-                self._serve_until(wall_start + sim.time_s / (self._speed or 1.0))
+                deadline = wall_start + sim.time_s / (self._speed or 1.0)
+                if port.faulty:
+                    self._serve_faulty_until(deadline)
+                else:
+                    self._serve_until(deadline)
                 port.flush()
         port.flush()
         return stats
@@ -168,6 +180,26 @@ class EmulatorServer:
                 return
             port.handle(data)
             port.flush()  # command acks go out at once in real time
+
+    def _serve_faulty_until(self, deadline: float) -> None:
+        """Real time with link faults: as :meth:`_serve_until`, also releasing what they delayed."""
+        port = self._port
+        transport = port.transport
+        scale = self._speed or 1.0
+        while True:
+            port.release()
+            port.flush()
+            now = time.monotonic()
+            remaining = deadline - now
+            if remaining <= 0:
+                return
+            # The next release, in wall seconds from now (the port's clock runs at ``scale``).
+            due_in = (port.next_due_s - port.clock_s()) / scale
+            try:
+                data = transport.receive(max(0.0, min(remaining, due_in)))
+            except LinkTimeout:
+                continue
+            port.handle(data)
 
     def _await_reply(self, wall_start: float, tick_s: float) -> None:
         # A silent peer gets one real-time tick per wait, so the vehicle's own
