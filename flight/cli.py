@@ -29,6 +29,7 @@ from flight.metrics import format_tables
 from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import Phase
+from flight.runlog import read_summary
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
 
 __all__ = ["build_parser", "main"]
@@ -303,24 +304,31 @@ def _print_run(summary: dict[str, Any]) -> None:
 def _report(args: argparse.Namespace) -> int:
     runs = []
     for run_dir in args.run_dirs:
-        path = run_dir / "summary.json"
-        try:
-            summary = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ConfigError(str(path), "", f"cannot read ({exc.strerror})", "give a run directory written by 'flight fly'") from exc
-        except json.JSONDecodeError as exc:
-            raise ConfigError(str(path), "", f"not valid JSON ({exc.msg})", "give a run directory written by 'flight fly'") from exc
-        runs.append((summary.get("mission", run_dir.name), _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
+        # A run without summary.json (its offboard process was killed) is rebuilt from its samples.
+        summary = read_summary(run_dir)
+        name = str(summary.get("mission", run_dir.name))
+        if not summary.get("complete", True):
+            name += " (INCOMPLETE)"
+        runs.append((name, _KIND_LETTER.get(summary.get("trajectory_kind", ""), "?"), summary))
     if args.viewer or args.rerun_connect or args.rerun_save:
         from flight import viewer
 
         viewer.replay_from_args(args, args.run_dirs)
     if args.json:
         print(json.dumps([{"run_dir": str(d), "mission": s["mission"], "type": k,
+                           "complete": bool(s.get("complete", True)), "outcome": s.get("outcome"),
+                           "outcome_message": s.get("outcome_message"), "last_tick_s": s.get("last_tick_s"),
+                           "samples": s.get("samples"), "duration_s": s.get("duration_s"),
                            "position_error": s["position_error"], "velocity_error": s["velocity_error"]}
                           for d, (_, k, s) in zip(args.run_dirs, runs)], indent=2))
     else:
         print(format_tables(runs), end="")
+        for run_dir, (_, _, s) in zip(args.run_dirs, runs):
+            if not s.get("complete", True):
+                last = s.get("last_tick_s")
+                when = "no control tick was logged" if last is None else f"last tick at t = {last:.3f} s"
+                print(f"{run_dir}: {s['outcome_message']}; {when} ({s.get('samples', 0)} samples, "
+                      f"{s.get('tracked_samples', 0)} in TRACK/HOLD)")
     return 0
 
 

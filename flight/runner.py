@@ -195,6 +195,7 @@ class EmulatorProcess:
             args += ["--mass", repr(em.true_mass_kg)]
         for start_s, duration_s in em.mocap.scheduled_dropouts:
             args += ["--dropout", f"{start_s!r}:{duration_s!r}"]
+        args += em.faults.options()  # none for a fault-free mission
         if lockstep:
             args += ["--lockstep", "--speed", "max" if speed is None else repr(speed)]
         else:
@@ -430,6 +431,7 @@ def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, resu
         "trajectory_duration_s": float(trajectory.duration_s),
         "vehicle": mission.vehicle.name,
         "duration_s": duration,
+        "last_tick_s": float(samples[-1, 0]) if len(samples) else None,
         "samples": len(samples),
         "tracked_samples": errors["samples"],
         "wall_time_s": result.wall_time_s,
@@ -437,6 +439,7 @@ def _write_results(run_dir: Path, mission: Mission, trajectory: Trajectory, resu
         "velocity_error": errors["velocity_error"],
         "events": [{"t_s": t, "event": text} for t, text in result.events],
         "link": result.link_stats,
+        "anomalies": result.anomalies,
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary

@@ -83,6 +83,82 @@ def test_that_fly_prints_the_tables_and_the_run_directory_last(tmp_path: Path) -
     assert json.loads(report.stdout)[0]["position_error"] == summary["position_error"]
 
 
+@pytest.fixture(scope="module")
+def flown_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One go2waypoint run directory, flown in lockstep by the CLI (the tests below copy it)."""
+    run_dir = tmp_path_factory.mktemp("flown") / "run"
+    result = _run("fly", str(MISSIONS / "go2waypoint.yaml"), "--speed", "max", "--run-dir", str(run_dir))
+    assert result.returncode == 0, result.stderr
+    return run_dir
+
+
+def _copy_run(run_dir: Path, target: Path) -> Path:
+    target.mkdir()
+    for name in ("mission.yaml", "plan.json", "samples.csv", "events.jsonl"):
+        (target / name).write_bytes((run_dir / name).read_bytes())
+    return target
+
+
+def test_that_a_run_without_its_summary_is_rebuilt_from_its_samples_and_marked_incomplete(flown_run: Path, tmp_path: Path) -> None:
+    # Fixture: the run directory as a kill -9 before the summary leaves it.
+    summary = json.loads((flown_run / "summary.json").read_text())
+    run_dir = _copy_run(flown_run, tmp_path / "killed")
+    # Test
+    table = _run("report", str(run_dir))
+    report = _run("report", str(run_dir), "--json")
+    # Assert: the same Tables I-II numbers as the written summary, marked incomplete.
+    assert table.returncode == 0, table.stderr
+    assert "go2waypoint (INCOMPLETE)" in table.stdout
+    assert f"INCOMPLETE: the offboard process ended without writing its summary; last tick at t = {summary['last_tick_s']:.3f} s" in table.stdout
+    assert report.returncode == 0, report.stderr
+    rebuilt = json.loads(report.stdout)[0]
+    assert rebuilt["complete"] is False and rebuilt["outcome"] == "INCOMPLETE"
+    for key in ("position_error", "velocity_error"):  # to the samples' 9 significant digits
+        for stat, values in summary[key].items():
+            assert rebuilt[key][stat] == pytest.approx(values, rel=1e-6, abs=1e-9), (key, stat)
+    assert rebuilt["last_tick_s"] == pytest.approx(summary["last_tick_s"], rel=1e-9) and rebuilt["samples"] == summary["samples"]
+    # The finished run reports as complete.
+    finished = json.loads(_run("report", str(flown_run), "--json").stdout)[0]
+    assert finished["complete"] is True and finished["outcome"] == "COMPLETED"
+
+
+def test_that_a_last_line_cut_short_is_dropped_not_an_error(flown_run: Path, tmp_path: Path) -> None:
+    # Fixture: a power cut in the middle of writing a row and an event.
+    run_dir = _copy_run(flown_run, tmp_path / "cut")
+    samples = (run_dir / "samples.csv").read_bytes()
+    rows = samples.count(b"\n") - 1
+    (run_dir / "samples.csv").write_bytes(samples + samples.splitlines(keepends=True)[-1][:17])
+    events = (run_dir / "events.jsonl").read_bytes()
+    (run_dir / "events.jsonl").write_bytes(events + b'{"t_s": 12.5, "eve')
+    # Test
+    report = _run("report", str(run_dir), "--json")
+    # Assert
+    assert report.returncode == 0, report.stderr
+    assert json.loads(report.stdout)[0]["samples"] == rows
+
+
+def test_that_a_broken_line_inside_the_samples_exits_2_naming_file_and_line(flown_run: Path, tmp_path: Path) -> None:
+    # Fixture
+    run_dir = _copy_run(flown_run, tmp_path / "broken")
+    lines = (run_dir / "samples.csv").read_text().splitlines(keepends=True)
+    lines[5] = "1,2,oops\n"
+    (run_dir / "samples.csv").write_text("".join(lines))
+    # Test
+    report = _run("report", str(run_dir))
+    # Assert
+    assert report.returncode == 2
+    assert str(run_dir / "samples.csv") in report.stderr and "line 6" in report.stderr and "Fix:" in report.stderr
+    assert "Traceback" not in report.stderr
+
+
+def test_that_report_on_a_folder_that_is_no_run_exits_2(tmp_path: Path) -> None:
+    # Test
+    report = _run("report", str(tmp_path))
+    # Assert
+    assert report.returncode == 2
+    assert "samples.csv" in report.stderr and "summary.json" in report.stderr and "Traceback" not in report.stderr
+
+
 def test_that_the_default_run_directory_is_a_new_folder_under_logs(tmp_path: Path) -> None:
     # Test: run from an empty folder, so logs/ is created there.
     result = _run("fly", str(MISSIONS / "go2waypoint.yaml"), "--speed", "max", cwd=tmp_path)
