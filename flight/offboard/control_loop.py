@@ -12,7 +12,7 @@ import numpy as np
 from flight.control.controllers import AttitudeCommand
 from flight.control.estimation import EstimatedState
 from flight.mavlink.autopilots import climb_rate_thrust
-from flight.mavlink.events import MAV_CMD_DO_SET_MODE
+from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from flight.offboard.preflight import (
     format_fence,
     format_point,
@@ -23,6 +23,7 @@ from flight.offboard.result import (
     FLAG_COASTING,
     FLAG_FAILSAFE,
     FLAG_SATURATED,
+    FLYING,
     Outcome,
     Phase,
 )
@@ -138,6 +139,8 @@ class ControlLoop(FlightState):
         if coasting != self._coasting:
             self._coasting = coasting
             self._event("pose dropout: coasting on prediction" if coasting else "pose back")
+            if coasting:
+                self._count("coasting_episodes")
         reference = self._reference(now)
         if phase is Phase.LAND and self._landed_since is not None:
             command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
@@ -155,6 +158,42 @@ class ControlLoop(FlightState):
             self._input_acceleration = self._expected_acceleration(command.thrust_n, state)
         flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
+
+    def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
+        """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.
+
+        A jump faster than the vehicle can fly is the source's frame moving (a
+        re-calibration, a rigid body re-identified), or its old frame was the
+        wrong one: which, nothing on board can tell.  Flying on to the mission
+        in the new frame would move the vehicle by the jump, maybe into what the
+        map says is clear; landing open loop would fly blind.  So the loop stays
+        closed on the re-locked pose and lands from where the vehicle is, the
+        floor moved with the frame.  Before take-off the pose stream is checked
+        anew (PREFLIGHT) or the flight stops before arming; an arm request is
+        undone.
+        """
+        self._floor_z_m += offset_m[2]
+        self._event(f"pose source jumped by {format_point(offset_m)} m; the estimator re-locked on it")
+        phase = self.phase
+        if phase is Phase.PREFLIGHT:
+            self._stats = type(self._stats)(self._stats.window_s)
+            self._event("preflight: watching the pose stream again")
+            return
+        if phase in BEFORE_ARMING:
+            self._finish(Outcome.PREFLIGHT_FAILED, "preflight failed: the pose source jumped before arming; nothing armed")
+            return
+        if phase is Phase.ARM:
+            self._event("the pose source jumped while arming: disarming")
+            self._outcome_after_landing = Outcome.POSE_JUMPED
+            self._enter(Phase.DISARM)
+            self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+            return
+        if phase in FLYING:
+            self._outcome_after_landing = Outcome.POSE_JUMPED
+            p = self._estimator.estimate(now).position_m
+            here = dataclasses.replace(self._reference(now), position_m=(p[0], p[1], max(p[2], self._floor_z_m)))
+            self._event("landing from where the vehicle is, closed loop on the re-locked pose")
+            self._start_landing(here)
 
     def _wait_for_liftoff(self, now: float, state: EstimatedState) -> None:
         """Until the vehicle leaves the floor, the reference waits for it.

@@ -50,6 +50,7 @@ import time
 
 import numpy as np
 
+from flight.control.estimation import PoseVerdict
 from flight.errors import LinkTimeout
 from flight.frames import Quaternion
 from flight.mavlink.events import (
@@ -76,6 +77,9 @@ from flight.offboard.result import (
 from flight.offboard.state import log
 
 __all__ = ["OffboardFlight"]
+
+_VERDICT_KINDS = {PoseVerdict.STALE: "stale_poses", PoseVerdict.FROZEN: "frozen_poses",
+                  PoseVerdict.OUTLIER: "outliers_rejected", PoseVerdict.RELOCKED: "relocks"}
 
 
 class OffboardFlight(PhaseSteps):
@@ -149,11 +153,21 @@ class OffboardFlight(PhaseSteps):
                         self._tick(now, pose_arrived)  # at once, not at the next pose
                 link.flush()
         finally:
+            self._close_anomalies()
             self._result.wall_time_s = time.monotonic() - wall_start
             self._result.sim_time_s = self._now
             if self._rows:
                 self._result.samples = np.asarray(self._rows, dtype=float)
         return self._result
+
+    def _close_anomalies(self) -> None:
+        """The link's counts of bad and unknown packets join the flight's; one line with every count."""
+        counts = self._result.anomalies
+        stats = self._link.stats
+        counts["bad_packets"] = stats.bad_packets
+        counts["unknown_packets"] = stats.unknown_packets
+        words = ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in counts.items() if n)
+        self._event(f"anomalies: {words or 'none'}")
 
     def _check_connect_timeout(self, waited_s: float) -> None:
         cfg = self._config
@@ -185,6 +199,14 @@ class OffboardFlight(PhaseSteps):
             if self.interrupt_requested and self.phase in BEFORE_ARMING:
                 self._tick(self._now, False)
             return
+        if self._last_tick_ns is not None and tick_ns <= self._last_tick_ns:
+            # A duplicated or reordered tick: time never runs back, and a tick gets one setpoint.
+            # Echo it all the same (the emulator ignores an echo it no longer waits for).
+            self._count("stale_ticks")
+            self._absorb(events, self._now)
+            self._link.queue_tick_reply(tick_ns)
+            return
+        self._last_tick_ns = tick_ns
         now = tick_ns * 1e-9
         if now - self._now > cfg.link_timeout_s and self.phase is not Phase.CONNECT:
             # Nothing came for longer than the link timeout (in simulated time):
@@ -225,6 +247,10 @@ class OffboardFlight(PhaseSteps):
                     pass
                 elif self._pending is not None and ev.command == self._pending.command:
                     self._pending.result = ev.result
+                else:
+                    # A duplicate, or the answer to an attempt or command already settled: nothing waits for it.
+                    self._now = max(self._now, now)
+                    self._count("unexpected_acks")
             elif isinstance(ev, LandedState):
                 self._landed_state = ev.state
             elif isinstance(ev, SysStatus):
@@ -285,7 +311,14 @@ class OffboardFlight(PhaseSteps):
         self._enter(Phase.FAILSAFE_LAND)
 
     def _pose(self, capture_s: float, now: float, position_m: tuple[float, float, float], attitude: Quaternion) -> None:
-        self._estimator.update(capture_s, now, position_m, attitude, self._input_acceleration)
+        verdict = self._estimator.update(capture_s, now, position_m, attitude, self._input_acceleration)
+        kind = _VERDICT_KINDS.get(verdict)
+        if kind is not None:
+            self._now = max(self._now, now)
+            self._count(kind)
+            if verdict is not PoseVerdict.RELOCKED:
+                return  # not fused: for the loop, as if it never came
+            self._pose_jumped(now, self._estimator.last_relock_offset_m)
         self._poses += 1
         if self.phase is Phase.PREFLIGHT:
             self._stats.add(now, position_m)

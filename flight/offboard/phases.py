@@ -4,12 +4,13 @@ what its timeout and an interrupt do (one :class:`PhaseRule` per phase).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from flight.control.estimation import EstimatorConfig, PoseEstimator
+from flight.control.estimation import EstimatorConfig
 from flight.errors import CommandRejected, ConfigError, LinkTimeout
 from flight.mavlink.autopilots import AutopilotProfile, resolve_profile
 from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
@@ -35,7 +36,8 @@ __all__ = ["PhaseRule", "PhaseSteps"]
 
 # Where the thrust command does not say how the vehicle accelerates (ArduPilot's climb-rate
 # meaning of thrust): no input, and the process noise of a constant-velocity filter.
-_NO_INPUT_TUNING = EstimatorConfig(acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
+def _no_input_tuning(config: EstimatorConfig) -> EstimatorConfig:
+    return dataclasses.replace(config, acceleration_noise_m_s2=2.0, bias_noise_m_s2_per_sqrt_s=0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,7 +153,7 @@ class PhaseSteps(ControlLoop):
         cfg = self._config
         self._climb_rate = profile.name == "ardupilot" and self._safety.ardupilot_thrust == "climb_rate"
         if self._climb_rate:
-            self._estimator.configure(_NO_INPUT_TUNING)
+            self._estimator.configure(_no_input_tuning(self._estimator.config))
         self._setup = SetupSequence(
             self._link, profile, self._vehicle, climb_rate=self._climb_rate,
             pose_rate_hz=cfg.expected_pose_rate_hz if self._from_autopilot else None, status_rate_hz=cfg.status_rate_hz,
@@ -221,9 +223,9 @@ class PhaseSteps(ControlLoop):
                              f"{self._datum_z_m:.3f} m, more than {cfg.max_floor_offset_m:g} m from the floor: "
                              "is its estimator converged?")
                 return
-            self._estimator = PoseEstimator()
+            self._estimator = self._new_estimator()
             if self._climb_rate:
-                self._estimator.configure(_NO_INPUT_TUNING)
+                self._estimator.configure(_no_input_tuning(self._estimator.config))
             self._poses = 0
             self._stats = PoseStreamStats(self._pose_window_s())
             return

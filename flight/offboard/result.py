@@ -12,7 +12,7 @@ import numpy as np
 
 from flight.trajectory.piecewise import Trajectory
 
-__all__ = ["AIRBORNE", "BEFORE_ARMING", "FLAG_COASTING", "FLAG_FAILSAFE", "FLAG_SATURATED", "FLYING", "SAMPLE_COLUMNS", "FlightResult", "Outcome", "Phase"]
+__all__ = ["AIRBORNE", "ANOMALY_KINDS", "BEFORE_ARMING", "FLAG_COASTING", "FLAG_FAILSAFE", "FLAG_SATURATED", "FLYING", "SAMPLE_COLUMNS", "FlightResult", "Outcome", "Phase"]
 
 
 class Phase(enum.IntEnum):
@@ -60,11 +60,27 @@ class Outcome(enum.Enum):
     NO_LIFTOFF = "the vehicle never left the floor: landed and disarmed"
     DISARMED_IN_FLIGHT = "the autopilot disarmed the vehicle before the mission ended (its land detector or a failsafe)"
     TAKEN_OVER = "the autopilot left the offboard mode in flight (pilot, ground station or its failsafe); it landed and disarmed"
+    POSE_JUMPED = ("the pose source jumped (every pose offset the same way: its frame moved); re-locked on it, "
+                   "landed from where the vehicle was and disarmed")
 
     @property
     def completed(self) -> bool:
         """Whether the mission was flown to its end."""
         return self is Outcome.COMPLETED
+
+
+ANOMALY_KINDS: dict[str, str] = {
+    "outliers_rejected": "a pose outside the estimator's gate was rejected",
+    "stale_poses": "a pose not newer than the last one used (duplicated, reordered or replayed) was ignored",
+    "frozen_poses": "a pose exactly repeating the one before (a stuck source) was treated as a dropout",
+    "coasting_episodes": "no fresh pose for 1.5 periods: the estimate coasted on its prediction",
+    "relocks": "the pose source jumped and the estimator re-locked on it",
+    "stale_ticks": "a lockstep tick not newer than the last (duplicated or reordered) was echoed but not flown",
+    "unexpected_acks": "a COMMAND_ACK answered no pending command (duplicated, or of an older attempt) and was ignored",
+    "bad_packets": "the link dropped a packet that failed to decode (bad CRC, truncated)",
+    "unknown_packets": "the link ignored a packet of a message outside the dialect",
+}
+"""The anomalies a flight counts (:attr:`FlightResult.anomalies`), and what each means."""
 
 
 SAMPLE_COLUMNS = (
@@ -100,3 +116,5 @@ class FlightResult:
     sim_time_s: float = 0.0
     latencies_s: list[float] = field(default_factory=list)
     link_stats: dict[str, int] = field(default_factory=dict)
+    anomalies: dict[str, int] = field(default_factory=lambda: dict.fromkeys(ANOMALY_KINDS, 0))
+    """How often each of :data:`ANOMALY_KINDS` happened in the flight."""

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from flight.control.controllers import Controller
-from flight.control.estimation import PoseEstimator
+from flight.control.estimation import EstimatorConfig, PoseEstimator
 from flight.errors import LinkTimeout
 from flight.frames import Quaternion
 from flight.mavlink.autopilots import AutopilotProfile
@@ -34,6 +34,7 @@ from flight.offboard.preflight import (
     PoseStreamStats,
 )
 from flight.offboard.result import (
+    ANOMALY_KINDS,
     FlightResult,
     Outcome,
     Phase,
@@ -89,7 +90,6 @@ class FlightState:
         self._clock: Clock = clock if clock is not None else MonotonicClock()
         self._on_tick = on_tick
         self._sinks = tuple(sinks)
-        self._estimator = PoseEstimator()
         self.phase = Phase.CONNECT
         self._phase_start = 0.0
         self._now = 0.0
@@ -123,6 +123,7 @@ class FlightState:
         self._last_text = ""
         self._from_autopilot = safety.pose_source == "autopilot"
         self._autopilot_attitude: Quaternion | None = None
+        self._estimator = self._new_estimator()
         self._stats = PoseStreamStats()
         self._next_countdown_s = 0.0
         self._retry_at_s = math.inf  # a TEMPORARILY_REJECTED mode or arm is asked again then
@@ -147,6 +148,29 @@ class FlightState:
         self._last_custom_mode: int | None = None
         self._failsafe_outcome = Outcome.POSE_LOST
         self._link_gap = False
+        self._last_tick_ns: int | None = None  # the newest lockstep tick answered
+
+    def _new_estimator(self) -> PoseEstimator:
+        """An estimator for this flight's pose source.
+
+        Mocap poses are gated against the filter's prediction and against the
+        profile's speed (twice the fastest a trajectory may plan, so tracking
+        never trips it), and a pose that exactly repeats the one before is a
+        stuck tracker.  The autopilot's estimate is neither: its own filter has
+        gated its sensors, its resets are deliberate, and it may publish one
+        solution twice.
+        """
+        if self._from_autopilot:
+            return PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False))
+        return PoseEstimator(EstimatorConfig(max_speed_m_s=2.0 * self._vehicle.limits.max_speed_m_s))
+
+    def _count(self, kind: str, times: int = 1) -> None:
+        """Count an anomaly; the first of each kind is an event too (the end of the flight gives the totals)."""
+        counts = self._result.anomalies
+        first = counts.get(kind, 0) == 0 and times > 0
+        counts[kind] = counts.get(kind, 0) + times
+        if first:
+            self._event(f"anomaly: {ANOMALY_KINDS[kind]} (the first; counted from here)")
 
     def _event(self, text: str) -> None:
         t = round(self._now, 6)
