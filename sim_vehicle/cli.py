@@ -7,8 +7,9 @@ import logging
 import math
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from types import FrameType
+from typing import Any
 
 from flight.errors import ConfigError
 from flight.files import bundled_vehicle_names, load_vehicle
@@ -19,6 +20,7 @@ from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.faults import add_link_options, link_config_from_args
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
+from sim_vehicle.vehicle_faults import VehicleFaults
 
 __all__ = ["build_parser", "main"]
 
@@ -43,6 +45,38 @@ def _window(text: str) -> tuple[float, float]:
     if window[0] < 0 or window[1] <= 0:
         raise argparse.ArgumentTypeError(f"dropout window needs START >= 0 and DURATION > 0, got '{text}'")
     return window
+
+
+def _fault(shape: str, *, ranges: tuple[tuple[float, float, str], ...]) -> Callable[[str], tuple[float, ...]]:
+    """An option parser for a fault written ``shape`` (e.g. ``T:DX,DY,DZ``): its numbers, in order,
+    the first ``len(ranges)`` of them each within ``(low, high, description)``."""
+    count = len(shape.replace(",", ":").split(":"))
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.replace(",", ":").split(":"))
+        except ValueError:
+            values = ()
+        if len(values) != count or not all(math.isfinite(v) for v in values):
+            raise argparse.ArgumentTypeError(f"expected {shape} ({count} finite numbers), got '{text}'")
+        for value, (low, high, what) in zip(values, ranges, strict=False):
+            if not low <= value <= high:
+                raise argparse.ArgumentTypeError(f"{what}, got '{text}'")
+        return values
+
+    return parse
+
+
+_AT = (0.0, math.inf, "the time must be >= 0 s")
+_OUTLIERS = _fault("P:SIZE_M", ranges=((0.0, 1.0, "P must be in [0, 1]"), (0.0, math.inf, "SIZE_M must be >= 0")))
+_JUMP = _fault("T:DX,DY,DZ", ranges=(_AT,))
+_FREEZE = _fault("START:DURATION", ranges=(_AT, (1e-9, math.inf, "DURATION must be > 0 s")))
+_LATENCY_STEP = _fault("T:S", ranges=(_AT, (0.0, math.inf, "S must be >= 0 s")))
+_RATE_STEP = _fault("T:HZ", ranges=(_AT, (1.0, 500.0, "HZ must be in [1, 500] and at most --mocap-rate")))
+_PAYLOAD = _fault("T:KG", ranges=(_AT, (1e-9, math.inf, "KG must be > 0")))
+_GUST = _fault("START:DURATION:FX,FY,FZ", ranges=(_AT, (1e-9, math.inf, "DURATION must be > 0 s")))
+_WEAK_MOTOR = _fault("INDEX:SCALE", ranges=((0.0, 3.0, "INDEX must be 0, 1, 2 or 3"),
+                                            (1e-9, 1.0, "SCALE must be in (0, 1]")))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,6 +152,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--link-outage", type=_window, action="append", default=[], metavar="START:DURATION",
                         help="fault injection: drop all traffic both ways in this simulated window (repeatable)")
     add_link_options(parser)
+    faults = parser.add_argument_group(
+        "mocap and vehicle faults", "seeded by --seed; times are simulated seconds from the start; every one counted "
+        "in the statistics printed at the end")
+    faults.add_argument("--mocap-outliers", type=_OUTLIERS, default=None, metavar="P:SIZE_M",
+                        help="chance per frame of a wild sample SIZE_M away in a random direction")
+    faults.add_argument("--mocap-jump", type=_JUMP, action="append", default=[], metavar="T:DX,DY,DZ",
+                        help="from T on every sample is offset by DX,DY,DZ metres, ENU (repeatable; they add up)")
+    faults.add_argument("--mocap-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
+                        help="a stuck tracker: the last pose repeated with fresh timestamps (repeatable)")
+    faults.add_argument("--mocap-latency-step", type=_LATENCY_STEP, action="append", default=[], metavar="T:S",
+                        help="the mocap latency becomes S from T (repeatable)")
+    faults.add_argument("--mocap-rate-step", type=_RATE_STEP, action="append", default=[], metavar="T:HZ",
+                        help="the mocap frame rate becomes HZ (at most --mocap-rate, the tick rate) from T (repeatable)")
+    faults.add_argument("--payload", type=_PAYLOAD, action="append", default=[], metavar="T:KG",
+                        help="that much mass attached at T (repeatable)")
+    faults.add_argument("--gust", type=_GUST, action="append", default=[], metavar="START:DURATION:FX,FY,FZ",
+                        help="a force of FX,FY,FZ newtons, world ENU, over that window (repeatable)")
+    faults.add_argument("--weak-motor", type=_WEAK_MOTOR, default=None, metavar="INDEX:SCALE",
+                        help="motor INDEX (0 front-right, 1 rear-left, 2 front-left, 3 rear-right) gives SCALE "
+                             "of its thrust throughout")
     parser.add_argument("--battery", type=int, default=95, metavar="PCT", help="battery charge reported in SYS_STATUS")
     parser.add_argument("--mocap-to", default=None, metavar="HOST:PORT",
                         help="send ATT_POS_MOCAP to this UDP address (a separate mocap system) instead of the vehicle link")
@@ -140,6 +194,39 @@ def _params(items: list[str]) -> tuple[tuple[str, float], ...]:
         if not sep or not name.strip():
             raise ConfigError("--param", "param", f"expected NAME=VALUE, got '{item}'", "write e.g. --param GUID_OPTIONS=8")
     return tuple(out)
+
+
+def _mocap_faults(args: argparse.Namespace) -> dict[str, Any]:
+    """The MocapConfig fault fields of the options (validated against the base rate)."""
+    for t, hz in args.mocap_rate_step:
+        if hz > args.mocap_rate:
+            raise ConfigError("--mocap-rate-step", "mocap_rate_step",
+                              f"{t:g}:{hz:g} asks for more than the base rate --mocap-rate {args.mocap_rate:g} Hz "
+                              "(the tick rate)", "step down from --mocap-rate, or raise --mocap-rate")
+    p, size = args.mocap_outliers if args.mocap_outliers is not None else (0.0, 0.0)
+    return {
+        "outlier_probability": p,
+        "outlier_size_m": size,
+        "jumps": tuple(args.mocap_jump),
+        "freezes": tuple(args.mocap_freeze),
+        "latency_steps": tuple(args.mocap_latency_step),
+        "rate_steps": tuple(args.mocap_rate_step),
+    }
+
+
+def _vehicle_faults(args: argparse.Namespace) -> VehicleFaults:
+    weak = None
+    if args.weak_motor is not None:
+        index, scale = args.weak_motor
+        if index != int(index):
+            raise ConfigError("--weak-motor", "weak_motor", f"INDEX must be a whole number 0-3, got {index:g}",
+                              "write e.g. --weak-motor 2:0.85")
+        weak = (int(index), scale)
+    return VehicleFaults(payloads=tuple(args.payload), gusts=tuple(args.gust), weak_motor=weak)
+
+
+def _weak_motor_text(faults: VehicleFaults) -> str:
+    return "none" if faults.weak_motor is None else f"{faults.weak_motor[0]} at {faults.weak_motor[1]:g}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -183,6 +270,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             dropout_probability=args.dropout_probability,
             dropout_mean_s=args.dropout_mean,
             scheduled_dropouts=tuple(args.dropout),
+            **_mocap_faults(args),
         )
         config = EmulatorConfig(
             vehicle=vehicle,
@@ -202,6 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             link_outages=tuple(args.link_outage),
             link_faults=link_config_from_args(args),
             battery_pct=args.battery,
+            vehicle_faults=_vehicle_faults(args),
             seed=args.seed,
             start_position_m=args.start,
             start_yaw_rad=args.start_yaw,
@@ -263,6 +352,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if config.link_faults.active:
         print(f"sim-vehicle link faults {config.link_faults.describe()}: up {stats.link_up.describe()}; "
               f"down {stats.link_down.describe()}", flush=True)
+    server.sim.count_faults(stats)
+    print(f"sim-vehicle faults: mocap {stats.mocap_dropped} dropped, {stats.mocap_outliers} outliers, "
+          f"{stats.mocap_jumped} jumped, {stats.mocap_frozen} frozen, {stats.mocap_latency_stepped} latency-stepped, "
+          f"{stats.mocap_rate_skipped} rate-skipped; vehicle {stats.payloads_attached} payloads attached, "
+          f"{stats.gust_steps} gust steps, weak motor {_weak_motor_text(config.vehicle_faults)}", flush=True)
     ap, state = server.sim.autopilot, server.sim.state
     print(f"sim-vehicle final state: {'armed' if ap.armed else 'disarmed'}, "
           f"{'on the ground' if state.on_ground else 'in the air'}, z={state.position_m[2]:.3f} m, "

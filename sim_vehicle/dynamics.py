@@ -64,10 +64,12 @@ MIN_PHYSICS_RATE_HZ = 500.0
 
 # Layout of the parameter array handed to the kernel.
 # mass, gravity, inertia xyz, drag xyz, wind xyz, rotor offset d, yaw torque per thrust,
-# f_max per rotor, dt, rotor lag decay over dt/2 and over dt.
+# f_max per rotor, dt, rotor lag decay over dt/2 and over dt, external force xyz (world),
+# each rotor's share of its commanded thrust (a weak motor).
 (_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ) = range(11)
 (_ARM, _KYAW, _FMAX, _DT, _EH, _EF) = range(11, 17)
-_PARAMS = 17
+(_FX, _FY, _FZ, _S0, _S1, _S2, _S3) = range(17, 24)
+_PARAMS = 24
 # Layout of the state tuple the kernel takes and returns: position 0-2, velocity 3-5,
 # quaternion 6-9, rates 10-12, rotor thrusts 13-16, on_ground 17 (0.0 or 1.0).
 _STATE = 18
@@ -185,9 +187,18 @@ class Quadrotor:
     gains:
         Attitude controller gains; by default tuned from the profile
         (:meth:`AttitudeGains.for_profile`).
+    motor_scale:
+        Share of its commanded thrust each rotor gives (rotor order of
+        :mod:`sim_vehicle.motors`), in ``(0, 1]``: a weak motor.  The attitude loop
+        does not know it (it mixes for healthy rotors), as on a real vehicle.
+
+    A payload and an external force (a gust) are arguments of :meth:`advance_steps`:
+    the payload's mass is added at the centre of mass, spread like the airframe's, so
+    the inertia grows in proportion; the force acts at the centre of mass, world ENU.
     """
 
-    __slots__ = ("_gains", "_last", "_params", "gains", "physics_rate_hz", "profile", "wind_m_s")
+    __slots__ = ("_gains", "_last", "_load", "_params", "gains", "motor_scale", "physics_rate_hz", "profile",
+                 "wind_m_s")  # fmt: skip
 
     def __init__(
         self,
@@ -196,6 +207,7 @@ class Quadrotor:
         physics_rate_hz: float = 1000.0,
         wind_m_s: Vector3 = (0.0, 0.0, 0.0),
         gains: AttitudeGains | None = None,
+        motor_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
     ) -> None:
         if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
             raise ValueError(
@@ -205,6 +217,10 @@ class Quadrotor:
         wind = tuple(float(w) for w in wind_m_s)
         if len(wind) != 3 or not all(math.isfinite(w) for w in wind):
             raise ValueError(f"wind_m_s must be three finite numbers (ENU, m/s), got {wind_m_s!r}")
+        scale = tuple(float(v) for v in motor_scale)
+        if len(scale) != 4 or not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in scale):
+            raise ValueError(f"motor_scale must be four shares in (0, 1], got {motor_scale!r}")
+        self.motor_scale: tuple[float, float, float, float] = (scale[0], scale[1], scale[2], scale[3])
         self.profile = profile
         self.physics_rate_hz = float(physics_rate_hz)
         self.wind_m_s: Vector3 = wind
@@ -222,7 +238,10 @@ class Quadrotor:
         params[_DT] = dt
         params[_EH] = decay_factor(0.5 * dt, profile.motor_time_constant_s)
         params[_EF] = decay_factor(dt, profile.motor_time_constant_s)
+        params[_S0 : _S3 + 1] = scale
         self._params = params
+        # The payload (kg) and external force (N, ENU) the parameters hold now.
+        self._load: tuple[float, Vector3] = (0.0, (0.0, 0.0, 0.0))
         self._gains = self.gains.as_array()
         # The last state returned and the kernel tuple it was made from (see the class docstring).
         self._last: tuple[RigidBodyState, tuple[float, ...]] | None = None
@@ -294,20 +313,33 @@ class Quadrotor:
         return self.advance_steps(state, setpoint, self.steps(duration_s))
 
     def advance_steps(
-        self, state: RigidBodyState, setpoint: AttitudeSetpoint | None, steps: int
+        self,
+        state: RigidBodyState,
+        setpoint: AttitudeSetpoint | None,
+        steps: int,
+        *,
+        payload_kg: float = 0.0,
+        force_n: Vector3 = (0.0, 0.0, 0.0),
     ) -> RigidBodyState:
         """The state ``steps`` physics steps (each :attr:`physics_dt_s`) after ``state``.
+
+        ``payload_kg`` (kg, >= 0) is carried and the external force ``force_n`` (N,
+        world ENU) acts throughout these steps (a fault schedule splits its calls
+        where they change).
 
         Raises
         ------
         ValueError
-            Negative step count, or a bad setpoint as for :meth:`advance`.
+            Negative step count, a bad setpoint as for :meth:`advance`, a negative or
+            non-finite payload, a non-finite force.
         """
         steps = int(steps)
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
         if steps == 0:
             return state
+        if payload_kg != self._load[0] or force_n != self._load[1]:
+            self._set_load(payload_kg, force_n)
         if setpoint is None:
             armed = False
             sw, sx, sy, sz, thrust_n, yaw_rate = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -346,6 +378,21 @@ class Quadrotor:
         self._last = (result, out)
         return result
 
+    def _set_load(self, payload_kg: float, force_n: Vector3) -> None:
+        """Write a payload (kg) and an external force (N, ENU) into the kernel's parameters."""
+        fx, fy, fz = (float(f) for f in force_n)
+        if not (math.isfinite(payload_kg) and payload_kg >= 0.0):
+            raise ValueError(f"payload_kg must be finite and >= 0, got {payload_kg}")
+        if not all(math.isfinite(f) for f in (fx, fy, fz)):
+            raise ValueError(f"force_n must be three finite numbers (ENU, N), got {force_n!r}")
+        profile, params = self.profile, self._params
+        mass = profile.mass_kg + payload_kg
+        params[_MASS] = mass
+        ratio = mass / profile.mass_kg
+        params[_JX : _JZ + 1] = [j * ratio for j in profile.inertia_kg_m2]
+        params[_FX : _FZ + 1] = (fx, fy, fz)
+        self._load = (float(payload_kg), (fx, fy, fz))
+
 
 def compile_kernels() -> None:
     """Compile (or load from numba's on-disk cache) the physics kernels now.
@@ -358,6 +405,7 @@ def compile_kernels() -> None:
     params[_MASS] = 1.0
     params[_JX : _JZ + 1] = 1.0
     params[_ARM] = params[_KYAW] = params[_FMAX] = params[_DT] = 1e-3
+    params[_S0 : _S3 + 1] = 1.0
     x = (0.0,) * 6 + (1.0,) + (0.0,) * 10 + (1.0,)
     _advance(x, params, np.ones(13), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
 
@@ -386,9 +434,9 @@ def _derivative(
     bx = 2.0 * (qx * qz + qw * qy)
     by = 2.0 * (qy * qz - qw * qx)
     bz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    ax = (thrust_n * bx - p[_DX] * (vx - p[_WX])) / m
-    ay = (thrust_n * by - p[_DY] * (vy - p[_WY])) / m
-    az = (thrust_n * bz - p[_DZ] * (vz - p[_WZ])) / m - p[_G]
+    ax = (thrust_n * bx - p[_DX] * (vx - p[_WX]) + p[_FX]) / m
+    ay = (thrust_n * by - p[_DY] * (vy - p[_WY]) + p[_FY]) / m
+    az = (thrust_n * bz - p[_DZ] * (vz - p[_WZ]) + p[_FZ]) / m - p[_G]
     dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
     dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
     dqy = 0.5 * (qw * wy - qx * wz + qz * wx)
@@ -453,7 +501,8 @@ def _make_advance(fingerprint: int) -> Any:
         kyaw = p[_KYAW]
         fmax = p[_FMAX]
         # Net upward force on a level vehicle at rest, less its thrust.
-        rest_force = -p[_MASS] * p[_G] + p[_DZ] * p[_WZ]
+        rest_force = -p[_MASS] * p[_G] + p[_DZ] * p[_WZ] + p[_FZ]
+        s0, s1, s2, s3 = p[_S0], p[_S1], p[_S2], p[_S3]
         for _ in range(steps):
             thrust0 = f0 + f1 + f2 + f3
             t0x, t0y, t0z = body_torque(f0, f1, f2, f3, arm, kyaw)
@@ -470,6 +519,11 @@ def _make_advance(fingerprint: int) -> Any:
                     wx, wy, wz, rx, ry, rz, alx, aly, alz, gains, p[_JX], p[_JY], p[_JZ]
                 )
                 c0, c1, c2, c3 = mix(thrust_n, cx, cy, cz, arm, kyaw, fmax)
+                # A weak rotor gives only its share of what it is asked (1.0 when healthy: exact).
+                c0 *= s0
+                c1 *= s1
+                c2 *= s2
+                c3 *= s3
             else:
                 c0 = c1 = c2 = c3 = 0.0
             n0 = rotor_thrust_after(f0, c0, ef)

@@ -18,6 +18,7 @@ from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor, RigidBodyState
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
+from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
 
 __all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorStats", "VehicleSim"]
 
@@ -81,6 +82,8 @@ class EmulatorConfig:
     link_faults: LinkFaultConfig = field(default_factory=LinkFaultConfig)
     """Seeded loss, bursts, delay, jitter, reordering, duplication and corruption on the vehicle port."""
     battery_pct: int = 95
+    vehicle_faults: VehicleFaults = field(default_factory=VehicleFaults)
+    """Payloads, gusts and a weak motor (the mocap's faults are in ``mocap``)."""
 
     @property
     def streams(self) -> tuple[tuple[str, float], ...]:
@@ -148,9 +151,27 @@ class VehicleSim:
         self.config = config
         self._tick_s = config.tick_s
         self._steps = config.steps_per_tick
-        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz)
+        faults = config.vehicle_faults
+        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale)
+        self.faults = FaultSchedule(faults, self.quad) if faults.scheduled else None
         self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
         flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
+    mocap_outliers: int = 0
+    """Mocap frames with an outlier position (this and the fields below: see :meth:`VehicleSim.count_faults`)."""
+    mocap_jumped: int = 0
+    """Mocap frames offset by a jump."""
+    mocap_frozen: int = 0
+    """Mocap frames repeating the last pose (a stuck tracker)."""
+    mocap_latency_stepped: int = 0
+    """Mocap frames delivered with a stepped latency."""
+    mocap_rate_skipped: int = 0
+    """Ticks without a mocap frame because a rate step lowered the rate."""
+    mocap_dropped: int = 0
+    """Mocap frames lost in scheduled or random dropouts."""
+    payloads_attached: int = 0
+    """Payloads attached so far."""
+    gust_steps: int = 0
+    """Physics steps with a gust acting."""
         self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
         self.tick_index = 0
@@ -163,7 +184,22 @@ class VehicleSim:
     def tick(self) -> None:
         """Advance one communication period: autopilot decides, physics integrates, mocap captures."""
         setpoint = self.autopilot.control(self.time_s, self.state)
-        self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
+        if self.faults is None:
+            self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
+        else:
+            self.state = self.faults.advance(self.state, setpoint, self.tick_index * self._steps, self._steps)
         self.tick_index += 1
         self.mocap.capture(self.time_s, self.state)
 
+    def count_faults(self, stats: EmulatorStats) -> None:
+        """Copy what the injected faults did so far (mocap and airframe) into ``stats``."""
+        mocap = self.mocap.counts
+        stats.mocap_outliers = mocap.outliers
+        stats.mocap_jumped = mocap.jumped
+        stats.mocap_frozen = mocap.frozen
+        stats.mocap_latency_stepped = mocap.latency_stepped
+        stats.mocap_rate_skipped = mocap.rate_skipped
+        stats.mocap_dropped = mocap.scheduled_dropped + mocap.random_dropped
+        if self.faults is not None:
+            stats.payloads_attached = self.faults.counts.payloads_attached
+            stats.gust_steps = self.faults.counts.gust_steps
