@@ -44,6 +44,7 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
               scheduled_dropouts: [[28.0, 0.4]]}
       setpoint_timeout_s: 1.0
       start_m: null               # default: below the first waypoint, on the floor
+      faults: {link: {...}, mocap: {...}, vehicle: {...}}   # fault injection: see flight/faults.py
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ from flight.control.controllers import (
     IntegralGains,
 )
 from flight.errors import ConfigError
+from flight.faults import FaultSpec, faults_from_mapping
 from flight.files import load_vehicle
 from flight.frames import Vector3
 from flight.vehicle import VehicleProfile
@@ -157,6 +159,7 @@ class EmulatorSpec:
     mocap: MocapSpec = MocapSpec()
     setpoint_timeout_s: float = 1.0
     start_m: Vector3 | None = None
+    faults: FaultSpec = field(default_factory=FaultSpec)
 
 
 @dataclass(frozen=True, slots=True)
@@ -475,7 +478,8 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
 
 
 def _emulator(src: str, data: Mapping[str, Any]) -> EmulatorSpec:
-    r = _Reader(src, data, "emulator.", {"seed", "true_mass_kg", "physics_rate_hz", "mocap", "setpoint_timeout_s", "start_m"})
+    r = _Reader(src, data, "emulator.", {"seed", "true_mass_kg", "physics_rate_hz", "mocap", "setpoint_timeout_s", "start_m",
+                                         "faults"})
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(src, "emulator.seed", f"expected a non-negative integer, got {seed!r}", "write seed: 0")
@@ -505,4 +509,5 @@ def _emulator(src: str, data: Mapping[str, Any]) -> EmulatorSpec:
         mocap=mocap,
         setpoint_timeout_s=r.number("setpoint_timeout_s", 1.0),
         start_m=_point(src, "emulator.start_m", data["start_m"]) if r.has("start_m") else None,
+        faults=faults_from_mapping(src, data.get("faults"), mocap_rate_hz=mocap.rate_hz),
     )
