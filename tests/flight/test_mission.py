@@ -524,3 +524,125 @@ def test_that_a_bad_controller_in_a_vehicle_profile_names_the_profile_and_the_fi
     with pytest.raises(ConfigError) as info:
         load_mission(path)
     assert "quad.yaml" in str(info.value) and "controller.bias_compensaton" in str(info.value)
+
+
+# --- emulator.faults ----------------------------------------------------------------------
+
+EVERY_FAULT: dict[str, Any] = {
+    "link": {"loss": 0.1, "burst": [0.01, 5], "delay_s": 0.01, "jitter_s": 0.005, "reorder": 0.02,
+             "duplicate": 0.03, "corrupt": 0.001, "direction": "up"},
+    "mocap": {"outliers": [0.01, 0.5], "jumps": [[12.0, 0.1, -0.2, 0.0]], "freezes": [[15.0, 0.3]],
+              "latency_steps": [[20.0, 0.05]], "rate_steps": [[25.0, 50]]},
+    "vehicle": {"payloads": [[5.0, 0.05]], "gusts": [[10.0, 1.0, -0.2, 0.0, 0.1]], "weak_motor": [2, 0.85]},
+}
+
+
+def test_that_every_fault_is_read_and_becomes_the_emulators_options(tmp_path: Path) -> None:
+    # Fixture
+    from sim_vehicle.cli import build_parser
+
+    path = write(tmp_path, merged(emulator={"faults": EVERY_FAULT}))
+
+    # Test
+    faults = load_mission(path).emulator.faults
+    options = faults.options()
+    args = build_parser().parse_args(options)
+
+    # Assert: the spec as written, and the emulator reads the same numbers back
+    assert faults.link.burst == (0.01, 5.0) and faults.link.direction == "up"
+    assert faults.mocap.jumps == ((12.0, 0.1, -0.2, 0.0),)
+    assert faults.vehicle.weak_motor == (2, 0.85)
+    assert (args.link_loss, args.link_delay, args.link_jitter) == (0.1, 0.01, 0.005)
+    assert (args.link_reorder, args.link_duplicate, args.link_corrupt, args.link_direction) == (0.02, 0.03, 0.001, "up")
+    assert tuple(args.mocap_outliers) == (0.01, 0.5)
+    assert [tuple(j) for j in args.mocap_jump] == [(12.0, 0.1, -0.2, 0.0)]
+    assert [tuple(f) for f in args.mocap_freeze] == [(15.0, 0.3)]
+    assert [tuple(s) for s in args.mocap_latency_step] == [(20.0, 0.05)]
+    assert [tuple(s) for s in args.mocap_rate_step] == [(25.0, 50.0)]
+    assert [tuple(p) for p in args.payload] == [(5.0, 0.05)]
+    assert [tuple(g) for g in args.gust] == [(10.0, 1.0, -0.2, 0.0, 0.1)]
+    assert tuple(args.weak_motor) == (2.0, 0.85)
+
+
+def test_that_a_mission_without_faults_gives_the_emulator_todays_arguments(tmp_path: Path) -> None:
+    # Fixture
+    from flight.flightplan import make_flight_plan
+    from flight.runner import EmulatorProcess
+
+    hover = load_mission(Path(MISSIONS[0]).parent / "hover.yaml")
+    empty = load_mission(write(tmp_path, merged(emulator={"faults": {"link": {}, "mocap": {}, "vehicle": {}}})))
+
+    # Test
+    args = EmulatorProcess.for_mission(hover, make_flight_plan(hover), lockstep=True, speed=None).args
+
+    # Assert
+    assert hover.emulator.faults.options() == [] and empty.emulator.faults.options() == []
+    assert args == [
+        "--listen", "127.0.0.1:0", "--vehicle", "nano", "--physics-rate", "1000.0", "--mocap-rate", "100.0",
+        "--mocap-noise", "0.002", "--mocap-attitude-noise", "0.002", "--mocap-latency", "0.01",
+        "--dropout-probability", "0.0", "--dropout-mean", "0.1", "--seed", "0", "--start=0.0,0.0,0.0",
+        "--setpoint-timeout", "1.0", "--lockstep", "--speed", "max",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("faults", "field", "match"),
+    [
+        # unknown keys, at every level
+        ({"wind": {}}, "emulator.faults.wind", "unknown key"),
+        ({"link": {"los": 0.1}}, "emulator.faults.link.los", "unknown key"),
+        ({"mocap": {"outlier": [0.1, 1]}}, "emulator.faults.mocap.outlier", "unknown key"),
+        ({"vehicle": {"payload": [[1, 1]]}}, "emulator.faults.vehicle.payload", "unknown key"),
+        # wrong types
+        ({"link": []}, "emulator.faults.link", "expected a mapping"),
+        ({"link": {"loss": "high"}}, "emulator.faults.link.loss", "expected a number"),
+        ({"link": {"burst": 0.1}}, "emulator.faults.link.burst", "[enter, mean]"),
+        ({"link": {"direction": "sideways"}}, "emulator.faults.link.direction", "not one of both, up, down"),
+        ({"mocap": {"outliers": 0.1}}, "emulator.faults.mocap.outliers", "[p, size_m]"),
+        ({"mocap": {"jumps": [[1.0, 0.1, 0.2]]}}, "emulator.faults.mocap.jumps[0]", "[t, dx, dy, dz]"),
+        ({"mocap": {"freezes": {"at": 1}}}, "emulator.faults.mocap.freezes", "a list of"),
+        ({"mocap": {"latency_steps": [[1.0, True]]}}, "emulator.faults.mocap.latency_steps[0][1]", "expected a number"),
+        ({"vehicle": {"gusts": [[1, 1, 0, 0]]}}, "emulator.faults.vehicle.gusts[0]", "[start, duration, fx, fy, fz]"),
+        ({"vehicle": {"weak_motor": 2}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
+        ({"vehicle": {"weak_motor": [1.0, 0.8]}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
+        # out of range
+        ({"link": {"loss": 1.5}}, "emulator.faults.link.loss", "probability in [0, 1]"),
+        ({"link": {"duplicate": -0.1}}, "emulator.faults.link.duplicate", "probability in [0, 1]"),
+        ({"link": {"reorder": 2}}, "emulator.faults.link.reorder", "probability"),
+        ({"link": {"corrupt": 1.01}}, "emulator.faults.link.corrupt", "probability"),
+        ({"link": {"burst": [0.1, 0.5]}}, "emulator.faults.link.burst[1]", "mean length >= 1"),
+        ({"link": {"delay_s": 30}}, "emulator.faults.link.delay_s", "seconds in [0, 10]"),
+        ({"link": {"jitter_s": -0.001}}, "emulator.faults.link.jitter_s", "seconds in [0, 10]"),
+        ({"mocap": {"outliers": [0.1, 0]}}, "emulator.faults.mocap.outliers[1]", "size in (0, 100] m"),
+        ({"mocap": {"jumps": [[-1.0, 0.1, 0.0, 0.0]]}}, "emulator.faults.mocap.jumps[0][0]", "time >= 0"),
+        ({"mocap": {"freezes": [[1.0, 0.0]]}}, "emulator.faults.mocap.freezes[0][1]", "duration > 0"),
+        ({"mocap": {"latency_steps": [[1.0, 11.0]]}}, "emulator.faults.mocap.latency_steps[0][1]", "seconds in [0, 10]"),
+        ({"mocap": {"rate_steps": [[1.0, 200]]}}, "emulator.faults.mocap.rate_steps[0][1]", "emulator.mocap.rate_hz"),
+        ({"mocap": {"rate_steps": [[1.0, 0.5]]}}, "emulator.faults.mocap.rate_steps[0][1]", "rate in [1, 100] Hz"),
+        ({"vehicle": {"payloads": [[5.0, 0.0]]}}, "emulator.faults.vehicle.payloads[0][1]", "mass > 0 kg"),
+        ({"vehicle": {"gusts": [[1.0, -1.0, 0.1, 0.0, 0.0]]}}, "emulator.faults.vehicle.gusts[0][1]", "duration > 0"),
+        ({"vehicle": {"weak_motor": [4, 0.8]}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
+        ({"vehicle": {"weak_motor": [1, 1.2]}}, "emulator.faults.vehicle.weak_motor[1]", "(0, 1]"),
+        ({"vehicle": {"weak_motor": [1, 0.0]}}, "emulator.faults.vehicle.weak_motor[1]", "(0, 1]"),
+    ],
+)
+def test_that_a_bad_fault_names_the_file_the_field_and_the_fix(
+    tmp_path: Path, faults: dict[str, Any], field: str, match: str
+) -> None:
+    # Fixture
+    path = write(tmp_path, merged(emulator={"faults": faults}))
+
+    # Test / Assert
+    err = expect_error(path, field, match)
+    assert err.fix
+
+
+@pytest.mark.parametrize("text", ["faults: 3", "faults: [link]", "faults: {link: {loss: .nan}}"])
+def test_that_a_faults_section_that_is_no_mapping_or_not_finite_is_refused(tmp_path: Path, text: str) -> None:
+    # Fixture
+    body = yaml.safe_dump(MINIMAL) + "emulator:\n  " + text + "\n"
+
+    # Test / Assert
+    with pytest.raises(ConfigError) as info:
+        load_mission(write(tmp_path, body))
+    assert info.value.field.startswith("emulator.faults") and str(tmp_path) in str(info.value)
