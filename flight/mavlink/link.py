@@ -5,6 +5,11 @@ into MAVLink 2 packets; no other module of :mod:`flight` sees a pymavlink
 message.  Frames change here and only here (through :mod:`flight.frames`):
 everything above speaks ENU/FLU, everything on the wire is NED/FRD.
 
+No datagram makes it raise: garbage, bad CRCs, undefined ids, packets of other
+systems and well-formed packets with absurd fields (NaN or infinite numbers, a
+non-unit quaternion, an enum value outside its range) are dropped and counted
+in :class:`LinkStats`, so every event above holds finite values in range.
+
 Outgoing packets are queued and leave in one datagram per :meth:`flush`, as
 PX4 itself batches packets per UDP datagram; receivers parse a byte stream, so
 any MAVLink peer accepts this.  Every packet in both directions is written to
@@ -82,6 +87,19 @@ def _wire_values(msg: Any) -> tuple[Any, ...]:
 
 
 _MAVLINK_UNKNOWN = -2  # pymavlink's id for a frame of an undefined message
+_UNIT_TOLERANCE = 1e-2  # a received quaternion's norm may be this far from 1 (it is normalised)
+_LANDED_STATES = range(5)  # MAV_LANDED_STATE: 0 undefined .. 4 landing
+_BATTERY_REMAINING = range(-1, 101)  # SYS_STATUS.battery_remaining: -1 unknown, else %
+
+
+def _finite(*values: float) -> bool:
+    """Whether every value is a finite number (not NaN, not infinite)."""
+    return all(math.isfinite(v) for v in values)
+
+
+def _unit(w: float, x: float, y: float, z: float) -> bool:
+    """Whether ``(w, x, y, z)`` is a quaternion of norm 1 (within :data:`_UNIT_TOLERANCE`); NaN is not."""
+    return abs(math.sqrt(w * w + x * x + y * y + z * z) - 1.0) <= _UNIT_TOLERANCE
 
 
 @dataclass(slots=True)
@@ -90,13 +108,22 @@ class LinkStats:
 
     datagrams_received: int = 0
     packets_received: int = 0
+    """Whole frames that passed their CRC (and signature), whatever happened to them next."""
     packets_sent: int = 0
     bad_packets: int = 0
+    """Garbage runs between frames, truncated frames, and frames failing their CRC or length."""
     unknown_packets: int = 0
+    """Frames of message ids the dialect does not define."""
     foreign_packets: int = 0
+    """Packets from a system other than the vehicle's."""
     unsigned_rejected: int = 0
     bad_signatures: int = 0
     pose_datagrams: int = 0
+    malformed_packets: int = 0
+    """Well-formed packets the flight reads with an absurd field (NaN or infinite, a non-unit quaternion,
+    an enum value or a percentage out of range, a negative lockstep time), dropped."""
+    bad_poses: int = 0
+    """Poses (ATT_POS_MOCAP, ODOMETRY) with a NaN or infinite position or time, or a non-unit quaternion, dropped."""
 
 
 class MavlinkLink:
@@ -266,21 +293,21 @@ class MavlinkLink:
                     events.append(event)
         return events
 
-    @staticmethod
-    def _pose(m: object) -> MocapPose | None:
-        if m.get_msgId() == 138:  # type: ignore[attr-defined]  # ATT_POS_MOCAP
-            return MocapPose(
-                m.time_usec * 1e-6,  # type: ignore[attr-defined]
-                ned_to_enu((m.x, m.y, m.z)),  # type: ignore[attr-defined]
-                quaternion_ned_frd_to_enu_flu(tuple(m.q)),  # type: ignore[attr-defined]
-            )
-        # ODOMETRY from a mocap or vision system, in a NED-aligned local frame with an FRD body.
-        if m.frame_id not in (_MAV_FRAME_LOCAL_NED, _MAV_FRAME_LOCAL_FRD) or m.estimator_type == _MAV_ESTIMATOR_TYPE_AUTOPILOT:  # type: ignore[attr-defined]
+    def _pose(self, m: object) -> MocapPose | None:
+        """ATT_POS_MOCAP or ODOMETRY (pymavlink's message) as a pose; None when it is not one, or absurd (counted)."""
+        # ODOMETRY only from a mocap or vision system, in a NED-aligned local frame with an FRD body.
+        if m.get_msgId() != 138 and (m.frame_id not in (_MAV_FRAME_LOCAL_NED, _MAV_FRAME_LOCAL_FRD)  # type: ignore[attr-defined]
+                                     or m.estimator_type == _MAV_ESTIMATOR_TYPE_AUTOPILOT):  # type: ignore[attr-defined]
             return None
-        q = tuple(m.q)  # type: ignore[attr-defined]
-        if not all(math.isfinite(c) for c in q) or not any(q):
+        return self._checked_pose(m.time_usec, m.x, m.y, m.z, *m.q)  # type: ignore[attr-defined]
+
+    def _checked_pose(self, time_usec: int, x: float, y: float, z: float, qw: float, qx: float, qy: float,
+                      qz: float) -> MocapPose | None:
+        """A pose from its wire fields (NED, FRD in NED); None (counted) when a value is absurd."""
+        if not (_finite(x, y, z) and _unit(qw, qx, qy, qz)):
+            self.stats.bad_poses += 1
             return None
-        return MocapPose(m.time_usec * 1e-6, ned_to_enu((m.x, m.y, m.z)), quaternion_ned_frd_to_enu_flu(q))  # type: ignore[attr-defined]
+        return MocapPose(time_usec * 1e-6, ned_to_enu((x, y, z)), quaternion_ned_frd_to_enu_flu((qw, qx, qy, qz)))
 
     def _translate_hot(self, hot: Hot) -> Event | None:
         """A fast-path message (``_FAST_IN``) as an event, from its field values in wire order."""
@@ -289,12 +316,27 @@ class MavlinkLink:
             self.stats.foreign_packets += 1
             return None
         if msg_id == 138:  # ATT_POS_MOCAP: time_usec, q[4], x, y, z, covariance[21] (NED)
-            return MocapPose(v[0] * 1e-6, (v[6], v[5], -v[7]), quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
+            x, y, z = v[5], v[6], v[7]
+            if not (_finite(x, y, z) and _unit(v[1], v[2], v[3], v[4])):
+                self.stats.bad_poses += 1
+                return None
+            return MocapPose(v[0] * 1e-6, (y, x, -z), quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
         if msg_id == 111:  # TIMESYNC: tc1, ts1; a request (tc1 = 0) is a lockstep tick
-            return TickRequest(int(v[1])) if v[0] == 0 else None
+            if v[0] != 0:
+                return None
+            if v[1] < 0:  # a time before the vehicle's start
+                self.stats.malformed_packets += 1
+                return None
+            return TickRequest(int(v[1]))
         if msg_id == 31:  # ATTITUDE_QUATERNION: time_boot_ms, q1..q4, rates
+            if not _unit(v[1], v[2], v[3], v[4]):
+                self.stats.malformed_packets += 1
+                return None
             return AttitudeReport(v[0] * 1e-3, quaternion_ned_frd_to_enu_flu((v[1], v[2], v[3], v[4])))
         if msg_id == 32:  # LOCAL_POSITION_NED: time_boot_ms, x, y, z, vx, vy, vz
+            if not _finite(*v[1:7]):
+                self.stats.malformed_packets += 1
+                return None
             return LocalPosition(v[0] * 1e-3, (v[2], v[1], -v[3]), (v[5], v[4], -v[6]))
         if msg_id == 0:  # HEARTBEAT: custom_mode, type, autopilot, base_mode, system_status, version
             custom_mode, vehicle_type, autopilot, base_mode, system_status = v[:5]
@@ -305,8 +347,14 @@ class MavlinkLink:
                 self.target_component = src_component
             return Heartbeat(src_system, src_component, vehicle_type, autopilot, base_mode, custom_mode, system_status)
         if msg_id == 245:  # EXTENDED_SYS_STATE: vtol_state, landed_state
+            if v[1] not in _LANDED_STATES:
+                self.stats.malformed_packets += 1
+                return None
             return LandedState(v[1])
         if msg_id == 1:  # SYS_STATUS: present, enabled, health, load, voltage (mV), current, ..., remaining (%)
+            if v[12] not in _BATTERY_REMAINING:
+                self.stats.malformed_packets += 1
+                return None
             return SysStatus(v[2], v[4] / 1000.0, v[12], v[0])
         return None
 
@@ -323,7 +371,11 @@ class MavlinkLink:
         if msg_id == 253:  # STATUSTEXT
             return StatusText(m.severity, str(m.text))  # type: ignore[attr-defined]
         if msg_id == 22:  # PARAM_VALUE
-            return ParamValue(str(m.param_id), float(m.param_value), int(m.param_type))  # type: ignore[attr-defined]
+            value = float(m.param_value)  # type: ignore[attr-defined]
+            if not math.isfinite(value):
+                self.stats.malformed_packets += 1
+                return None
+            return ParamValue(str(m.param_id), value, int(m.param_type))  # type: ignore[attr-defined]
         return None
 
     # --------------------------------------------------------------------- send

@@ -36,9 +36,10 @@ except ImportError:  # pragma: no cover - fastcrc is a declared dependency
         return int(crc.crc)
 
 
-__all__ = ["BadFrame", "FrameCodec", "Hot", "split_frames"]
+__all__ = ["BadFrame", "FrameCodec", "Hot", "pack_frame", "split_frames"]
 
 _HEADER = struct.Struct("<BBBBBBBHB")
+_HEADER_V1 = struct.Struct("<BBBBBB")
 _CRC = struct.Struct("<H")
 
 Hot = tuple[int, int, int, tuple[Any, ...]]
@@ -60,6 +61,38 @@ class _Kind:
         self.crc_extra = cls.crc_extra
         self.extra = bytes((cls.crc_extra,))
         self.zeros = bytes(self.size)
+
+
+def pack_frame(msg_id: int, payload: bytes, *, system: int, component: int, seq: int = 0, version: int = 2,
+               crc_extra: int | None = None) -> bytes:
+    """An unsigned MAVLink frame of ``msg_id`` around ``payload`` (the fields packed in wire order).
+
+    The payload is framed as given, whatever its fields hold (NaN, a wrong
+    target...): this is how a fuzzer or a test builds frames that pymavlink's
+    encoder would refuse or never make.  MAVLink 2 drops the payload's
+    trailing zero bytes, as its senders must; MAVLink 1 (``version=1``, ids
+    below 256) sends it whole.  ``crc_extra`` defaults to the dialect's for
+    ``msg_id`` (give one for an id the dialect does not define).
+
+    Raises
+    ------
+    KeyError
+        ``msg_id`` is not in the dialect and no ``crc_extra`` is given.
+    ValueError
+        A MAVLink 1 frame of an id above 255, or a payload over 255 bytes.
+    """
+    extra = mavlink2.mavlink_map[msg_id].crc_extra if crc_extra is None else crc_extra
+    if version == 1:
+        if msg_id > 255 or len(payload) > 255:
+            raise ValueError(f"MAVLink 1 carries ids up to 255 and payloads up to 255 bytes, not {msg_id}/{len(payload)}")
+        header = _HEADER_V1.pack(0xFE, len(payload), seq & 0xFF, system, component, msg_id)
+    else:
+        payload = payload.rstrip(b"\0") or b"\0"
+        if len(payload) > 255:
+            raise ValueError(f"a MAVLink 2 payload holds up to 255 bytes, not {len(payload)}")
+        header = _HEADER.pack(0xFD, len(payload), 0, 0, seq & 0xFF, system, component, msg_id & 0xFFFF, msg_id >> 16)
+    body = header + payload
+    return body + _CRC.pack(_x25(bytes((extra,)), _x25(memoryview(body)[1:])))
 
 
 def split_frames(data: bytes) -> tuple[list[bytearray], int]:
