@@ -138,6 +138,18 @@ class EmulatorStats:
     """SET_ATTITUDE_TARGET from a peer other than the offboard one, ignored."""
     gcs_packets: int = 0
     """Packets received on the GCS link."""
+    unknown_packets: int = 0
+    """Whole frames (CRC unchecked) of message ids the dialect does not define, ignored."""
+    unhandled_packets: int = 0
+    """Well-formed packets of messages the emulator does not act on (a peer's HEARTBEAT...), ignored."""
+    rejected_attitudes: int = 0
+    """SET_ATTITUDE_TARGET with a NaN, infinite or non-unit quaternion, ignored: the last good setpoint holds."""
+    rejected_thrusts: int = 0
+    """SET_ATTITUDE_TARGET with a NaN, infinite or out-of-range (outside -1..1) thrust, ignored likewise."""
+    rejected_commands: int = 0
+    """COMMAND_LONG with a NaN, infinite or out-of-range parameter where one is read, answered DENIED."""
+    rejected_params: int = 0
+    """PARAM_SET of an unknown name, or a NaN, infinite or out-of-range value, ignored (the held value is echoed)."""
     link_up: LinkFaultCounts = field(default_factory=LinkFaultCounts)
     """What the link faults did to the vehicle port's traffic in (offboard to vehicle)."""
     link_down: LinkFaultCounts = field(default_factory=LinkFaultCounts)

@@ -119,7 +119,8 @@ class MessageCodec:
         """The packets of a datagram, in order, and whether one was correctly signed.
 
         Frames that fail their CRC, their length or (with a key) their
-        signature are dropped and counted in ``stats``.
+        signature are dropped and counted in ``stats``, and so are whole
+        frames of ids the dialect does not define (``unknown_packets``).
         """
         mav = self.mav
         signing = mav.signing
@@ -137,6 +138,9 @@ class MessageCodec:
                 except Exception:  # noqa: BLE001 - pymavlink raises MAVError/struct errors on bad frames
                     stats.bad_packets += 1
                     continue
+                if msg.get_msgId() < 0:
+                    stats.unknown_packets += 1
+                    continue
                 packets.append(self._checked(frame, msg))
             return packets, signed
         frames, garbage = split_frames(data)
@@ -153,6 +157,9 @@ class MessageCodec:
                 stats.bad_packets += 1
                 continue
             signed = signed or msg.get_signed()
+            if msg.get_msgId() < 0:
+                stats.unknown_packets += 1
+                continue
             packets.append(self._checked(raw, msg))
         return packets, signed
 
