@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ("loop", "physics", "trajectory", "planning", "accuracy")
+ORDER = ("loop", "physics", "trajectory", "planning", "accuracy", "fuzz")
 
 
 def main() -> int:
