@@ -9,8 +9,10 @@ field and the fix.
 
 from __future__ import annotations
 
+import argparse
 import json
-from collections.abc import Mapping
+import math
+from collections.abc import Collection, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,7 @@ from flight.errors import ConfigError
 from flight.planning.world import World, world_from_mapping
 from flight.vehicle import VehicleProfile, vehicle_from_mapping
 
-__all__ = ["bundled_vehicle_names", "load_vehicle", "load_world"]
+__all__ = ["bundled_vehicle_names", "check_number_options", "load_vehicle", "load_world"]
 
 
 def bundled_vehicle_names() -> list[str]:
@@ -70,10 +72,18 @@ def _parse(text: str, source: str) -> VehicleProfile:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(source, "", f"not valid YAML ({exc})", "fix the YAML syntax") from exc
+        raise ConfigError(source, "", f"not valid YAML{_yaml_problem(exc)}", "fix the YAML syntax") from exc
     if not isinstance(data, Mapping):
         raise ConfigError(source, "", "the file must hold a mapping of fields", "see flight/vehicles/nano.yaml")
     return vehicle_from_mapping(data, source)
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """Where and what, on one line: `` at line 3, column 5: found character '\\t'...``."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = " ".join(str(getattr(exc, "problem", None) or "").split())
+    return f"{where}: {problem}" if problem else where
 
 
 def load_world(path: str | Path) -> World:
@@ -101,9 +111,38 @@ def load_world(path: str | Path) -> World:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise ConfigError(source, "", f"not valid YAML ({exc})", "fix the YAML syntax") from exc
+            raise ConfigError(source, "", f"not valid YAML{_yaml_problem(exc)}", "fix the YAML syntax") from exc
     if not isinstance(data, Mapping):
         raise ConfigError(
             source, "", "a world file must hold a mapping", "see missions/worlds/window.yaml for the form"
         )
     return world_from_mapping(data, source, default_name=path.stem)
+
+
+def check_number_options(parser: argparse.ArgumentParser, args: argparse.Namespace, *,
+                         may_be_negative: Collection[str] = ()) -> None:
+    """Every number a command line took (each ``float`` or ``int`` option of ``parser``) must be
+    finite, and not negative unless its ``dest`` is in ``may_be_negative`` (a yaw, say).
+
+    argparse reads ``nan``, ``inf`` and ``1e999`` as floats; no option of the stack means them,
+    and a NaN slips through every ``<`` check after it.  Walking the parser covers every option,
+    including ones added later.
+
+    Raises
+    ------
+    ConfigError
+        Naming the option, its value and what to give instead.
+    """
+    for action in parser._actions:
+        if action.type not in (float, int) or not action.option_strings:
+            continue
+        value = getattr(args, action.dest, None)
+        option = action.option_strings[-1]
+        example = f"e.g. {option} {action.default}" if isinstance(action.default, (int, float)) else "a plain number"
+        for number in value if isinstance(value, list) else [value]:
+            if number is None:
+                continue
+            if not math.isfinite(number):
+                raise ConfigError(option, action.dest, f"{number} is not a finite number", f"give {example}")
+            if number < 0 and action.dest not in may_be_negative:
+                raise ConfigError(option, action.dest, f"must not be negative, got {number:g}", f"give {example}")

@@ -24,7 +24,8 @@ The MEAM 620 / RotorPy JSON form, read unchanged::
 
 Other top-level keys of the JSON form (``start``, ``goal``, ``resolution``,
 ``margin``, ``features``...) belong to other tools and are ignored, so the
-field's existing maps load as they are.  Our own YAML form rejects unknown keys.
+field's existing maps load as they are; inside ``bounds`` and a block, an unknown
+key is an error.  Our own YAML form rejects unknown keys everywhere.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ Extents = tuple[float, float, float, float, float, float]
 
 _YAML_KEYS = {"name", "description", "bounds_m", "blocks"}
 _YAML_BLOCK_KEYS = {"extents_m", "color"}
+_JSON_BLOCK_KEYS = {"extents", "color"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -191,6 +193,7 @@ def _from_rotorpy(data: Mapping[str, Any], source: str, name: str) -> World:
             source, "bounds", f"expected {{\"extents\": [...]}}, got {bounds_entry!r}",
             'write "bounds": {"extents": [xmin, xmax, ymin, ymax, zmin, zmax]}',
         )
+    _reject_unknown(source, "bounds", bounds_entry, {"extents"})
     bounds = _checked_extents(source, "bounds.extents", bounds_entry["extents"])
     raw_blocks = data.get("blocks") or []
     if not isinstance(raw_blocks, list):
@@ -200,10 +203,19 @@ def _from_rotorpy(data: Mapping[str, Any], source: str, name: str) -> World:
         field = f"blocks[{i}]"
         if not isinstance(entry, Mapping) or "extents" not in entry:
             raise ConfigError(source, field, f"expected {{\"extents\": [...]}}, got {entry!r}", 'write {"extents": [...], "color": [r, g, b]}')
+        _reject_unknown(source, field, entry, _JSON_BLOCK_KEYS)
         extents = _checked_extents(source, f"{field}.extents", entry["extents"])
         color = _checked_color(source, f"{field}.color", entry["color"]) if "color" in entry else None
         blocks.append(Block(extents, color))
     return World(bounds_m=bounds, blocks=tuple(blocks), name=name)
+
+
+def _reject_unknown(source: str, field: str, entry: Mapping[str, Any], known: set[str]) -> None:
+    """Inside a bound or a block the JSON form has no room for other tools' keys: a typo there
+    would silently drop a colour or, worse, mean something else."""
+    unknown = sorted(str(k) for k in entry if k not in known)
+    if unknown:
+        raise ConfigError(source, f"{field}.{unknown[0]}", "unknown field", f"remove it; here the keys are {', '.join(sorted(known))}")
 
 
 def _checked_number(source: str, field: str, value: Any) -> float:
