@@ -105,10 +105,15 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
     route: RouteResult | None = None
     grid: OccupancyGrid | None = None
     times: NDArray[np.float64] | None = None
+    if world is not None:
+        _check_grid_size(src, world, route_spec.resolution_m)
     if route_spec.waypoints_m is None:
         assert world is not None and route_spec.start_m is not None and route_spec.goal_m is not None
-        route = plan_route(world, route_spec.start_m, route_spec.goal_m, planner=planner or route_spec.planner,
-                           resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m, clock=time.perf_counter)
+        try:
+            route = plan_route(world, route_spec.start_m, route_spec.goal_m, planner=planner or route_spec.planner,
+                               resolution_m=route_spec.resolution_m, margin_m=route_spec.margin_m, clock=time.perf_counter)
+        except PlanningError as exc:
+            raise _located(src, exc) from exc
         grid = route.grid
         path = route.plan.path_m
         waypoints = route.waypoints_m if mission.filter.method in ("line_of_sight", "chord") else _filtered_with_times(mission, path)[0]
@@ -116,18 +121,73 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
         raw = np.asarray(route_spec.waypoints_m, dtype=float)
         path = raw
         if world is not None:
-            check_waypoints_free(world, raw, route_spec.margin_m)
+            try:
+                check_waypoints_free(world, raw, route_spec.margin_m)
+            except PlanningError as exc:
+                raise _located(src, exc) from exc
             grid = OccupancyGrid.from_world(world, route_spec.resolution_m, route_spec.margin_m)
         waypoints, times = _filtered_with_times(mission, raw)
     if len(waypoints) < 2 or np.allclose(waypoints[0], waypoints[-1]) and len(waypoints) == 2 and times is None:
         raise ConfigError(src, "route", "the route has no length after filtering", "give at least two distinct waypoints, or fixed segment times for a hover")
     trajectory, waypoints, repairs = _fit(mission, waypoints, times, grid, path)
     if grid is not None:
-        _check_vertical_legs(src, grid, waypoints)
+        _check_vertical_legs(src, grid, waypoints, planned=route is not None)
     return FlightPlan(trajectory, waypoints, world, route, grid, repairs, time.perf_counter() - started)
 
 
-def _check_vertical_legs(src: str, grid: OccupancyGrid, waypoints: NDArray[np.float64]) -> None:
+# A finer grid than this takes more memory and time than a flight is worth (about 0.3 GB to search).
+_MAX_GRID_CELLS = 10_000_000
+
+
+def _check_grid_size(src: str, world: World, resolution_m: float) -> None:
+    """Refuse a resolution that would build an occupancy grid too large to search."""
+    extents = np.array(world.bounds_m[1::2]) - np.array(world.bounds_m[0::2])
+    cells = float(np.prod(np.ceil(extents / resolution_m)))
+    if cells > _MAX_GRID_CELLS:
+        finest = float((np.prod(extents) / _MAX_GRID_CELLS) ** (1.0 / 3.0))
+        raise ConfigError(src, "route.resolution_m",
+                          f"{resolution_m:g} m makes a grid of {cells:.3g} cells over world '{world.name}' "
+                          f"(at most {_MAX_GRID_CELLS:.0e})", f"use a resolution of at least {finest:.3f} m")
+
+
+# Longer than this is no flight to plan in one go; checking it against the grid every 5 ms
+# would also take more memory than the machine has.
+_MAX_DURATION_S = 3600.0
+
+
+def _check_duration(mission: Mission, duration_s: float) -> None:
+    """Refuse timing that makes the trajectory last longer than :data:`_MAX_DURATION_S`."""
+    if duration_s <= _MAX_DURATION_S:
+        return
+    spec = mission.trajectory
+    field = ("trajectory.segment_times_s" if spec.segment_times_s is not None else
+             "trajectory.segment_time_s" if spec.segment_time_s is not None else
+             "trajectory.allocation" if spec.allocation == "limits" else "trajectory.speed_m_s")
+    fix = ("raise the vehicle's limits.max_speed_m_s" if field == "trajectory.allocation"
+           else "fly faster or split the route into several missions")
+    raise ConfigError(str(mission.source), field, f"the trajectory would last {duration_s:.3g} s "
+                      f"(at most {_MAX_DURATION_S:g} s)", fix)
+
+
+def _located(src: str, exc: PlanningError) -> PlanningError:
+    """A planner's refusal with the mission file and the route field it concerns, and a fix."""
+    text = str(exc)
+    if text.startswith("waypoint "):
+        field = f"route.waypoints[{text.split()[1]}]"
+    elif text.startswith("the segment from waypoint "):
+        field = f"route.waypoints[{text.split()[4]}]"
+    elif text.startswith("start"):
+        field = "route.start"
+    else:
+        field = "route.goal"
+    if "; move" not in text and "; try" not in text:
+        text += ("; move the point, lower route.margin_m or use a finer route.resolution_m"
+                 if field != "route.goal" or text.startswith("goal") else
+                 "; move the goal or the start, or lower route.margin_m")
+    return PlanningError(f"{src}: {field}: {text}")
+
+
+def _check_vertical_legs(src: str, grid: OccupancyGrid, waypoints: NDArray[np.float64], *, planned: bool) -> None:
     """The vehicle climbs from the floor to the first waypoint and sinks from the last one:
     those columns must be clear too (from the margin above the floor, which is a wall)."""
     tolerance = grid.move_tolerance_m(26)
@@ -136,7 +196,9 @@ def _check_vertical_legs(src: str, grid: OccupancyGrid, waypoints: NDArray[np.fl
         bottom = np.array([point[0], point[1], min(point[2], floor)])
         if not grid.segment_is_free(bottom, point, tolerance_m=tolerance):
             x, y, z = (float(v) for v in point)
-            raise PlanningError(f"{src}: the {which} column below ({x:.3f}, {y:.3f}, {z:.3f}) m is blocked: "
+            field = ("route.start" if which == "take-off" else "route.goal") if planned else \
+                f"route.waypoints[{0 if which == 'take-off' else len(waypoints) - 1}]"
+            raise PlanningError(f"{src}: {field}: the {which} column below ({x:.3f}, {y:.3f}, {z:.3f}) m is blocked: "
                                 f"the vehicle climbs and lands vertically there; move the "
                                 f"{'start' if which == 'take-off' else 'goal'} over free floor")
 
@@ -181,6 +243,7 @@ def _fit(mission: Mission, waypoints: NDArray[np.float64], fixed: NDArray[np.flo
     repairs = 0
     for _ in range(_REPAIR_ROUNDS + 1):
         times = _times(mission, waypoints, fixed if repairs == 0 else None)
+        _check_duration(mission, float(np.sum(times)))
         try:
             trajectory = fit_to_vehicle(spec.kind, waypoints, times, mission.vehicle, spec.time_scaling, spec.yaw_rad)
         except InfeasibleTrajectory as exc:
@@ -197,11 +260,12 @@ def _fit(mission: Mission, waypoints: NDArray[np.float64], fixed: NDArray[np.flo
         segment = min(max(segment, 0), len(waypoints) - 2)
         inserted = _path_point_between(path, waypoints[segment], waypoints[segment + 1])
         if inserted is None:
-            raise PlanningError(f"{src}: the {spec.kind} trajectory cuts into an obstacle and cannot be repaired: "
+            raise PlanningError(f"{src}: trajectory.kind: the {spec.kind} trajectory cuts into an obstacle and cannot be repaired: "
                                 f"{hit.describe(grid.margin_m)}; try kind quintic or more waypoints")
         waypoints = np.insert(waypoints, segment + 1, inserted, axis=0)
         repairs += 1
-    raise PlanningError(f"{src}: the {spec.kind} trajectory still cuts into an obstacle after {repairs} repairs")
+    raise PlanningError(f"{src}: trajectory.kind: the {spec.kind} trajectory still cuts into an obstacle after {repairs} "
+                        "repairs; try kind quintic or more waypoints")
 
 
 def _path_point_between(path: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64] | None:
