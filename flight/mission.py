@@ -293,7 +293,8 @@ def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: Vehicl
         try:
             vehicle = load_vehicle(vehicle_ref, relative_to=path.parent)
         except ConfigError as exc:
-            raise ConfigError(src, "vehicle", exc.problem + f" ({exc.source})", exc.fix) from exc
+            inner = f"{exc.source}: {exc.field}" if exc.field and exc.field != "vehicle" else exc.source
+            raise ConfigError(src, "vehicle", f"{inner}: {exc.problem}", exc.fix) from exc
     if data.get("controller") == "vehicle":
         controller = vehicle_controller(vehicle, vehicle_ref)
     else:
@@ -505,7 +506,7 @@ def _emulator(src: str, data: Mapping[str, Any]) -> EmulatorSpec:
     return EmulatorSpec(
         seed=seed,
         true_mass_kg=r.number("true_mass_kg", None) if r.has("true_mass_kg") else None,
-        physics_rate_hz=r.number("physics_rate_hz", 1000.0, minimum=500.0, strict=False),
+        physics_rate_hz=r.number("physics_rate_hz", 1000.0, minimum=500.0, strict=False, maximum=100_000.0),
         mocap=mocap,
         setpoint_timeout_s=r.number("setpoint_timeout_s", 1.0),
         start_m=_point(src, "emulator.start_m", data["start_m"]) if r.has("start_m") else None,
