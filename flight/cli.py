@@ -22,15 +22,17 @@ from types import FrameType
 from typing import Any
 
 from flight.errors import ConfigError, FlightError, InfeasibleTrajectory, LinkTimeout, PlanningError
-from flight.files import bundled_vehicle_names, load_vehicle, load_world
+from flight.files import bundled_vehicle_names, check_number_options, load_vehicle, load_world
 from flight.flightplan import FlightPlan, make_flight_plan
 from flight.mavlink.signing import load_signing_key
+from flight.mavlink.transport import parse_address
 from flight.metrics import format_tables
 from flight.mission import Mission, check_flight_volume, load_mission, mission_from_mapping
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import Phase
 from flight.runlog import read_summary
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
+from flight.vehicle import VehicleProfile
 
 __all__ = ["build_parser", "main"]
 
@@ -151,6 +153,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(_glue_negative_points(list(sys.argv[1:] if argv is None else argv)))
     logging.basicConfig(level=args.log_level, format="%(name)s: %(message)s")
     try:
+        check_number_options(_subparser(parser, args.command), args)
+        if args.rerun_save is not None:
+            _output_path("--rerun-save", args.rerun_save, folder=False)
         if args.command == "fly":
             return _fly(args)
         if args.command == "report":
@@ -175,10 +180,48 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 2
 
 
+def _subparser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
+    """The parser of one ``flight`` command (``fly``, ``plan``, ``report``)."""
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub: argparse.ArgumentParser = action.choices[command]
+    return sub
+
+
+def _option_vehicle(name_or_path: str) -> VehicleProfile:
+    """``--vehicle``: a bad profile is the option's error, with the profile's own field."""
+    try:
+        return load_vehicle(name_or_path)
+    except ConfigError as exc:
+        inner = f"{exc.source}: {exc.field}" if exc.field and exc.field != "vehicle" else exc.source
+        raise ConfigError("--vehicle", "vehicle", f"{inner}: {exc.problem}", exc.fix) from exc
+
+
+def _check_address(option: str, url: str) -> None:
+    """The form of a link address, checked before the run directory exists (opening it comes later)."""
+    scheme, _, rest = url.partition(":")
+    if scheme == "serial" or url.startswith("/dev/") or url.upper().startswith("COM"):
+        return
+    try:
+        parse_address(f"udp:{rest}" if scheme in ("tcp", "tcpin") else url, source=option)
+    except ConfigError as exc:
+        raise ConfigError(option, exc.field, exc.problem.replace(f"udp:{rest}", url), exc.fix) from exc
+
+
+def _output_path(option: str, path: Path, *, folder: bool) -> None:
+    """An output path must be creatable: refuse one below a regular file, before anything starts."""
+    target = path if folder else path.parent
+    for parent in (target, *target.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise ConfigError(option, option.lstrip("-").replace("-", "_"), f"{parent} is a file, not a folder",
+                                  "give a path in a folder you can write to")
+            return
+
+
 def _load(args: argparse.Namespace) -> Mission:
     mission = load_mission(args.mission)
     if args.vehicle is not None:
-        vehicle = load_vehicle(args.vehicle)
+        vehicle = _option_vehicle(args.vehicle)
         mission = mission.with_vehicle(vehicle, str(Path(args.vehicle).resolve()) if Path(args.vehicle).is_file() else args.vehicle)
         check_flight_volume(mission, source=f"{args.mission} flown with --vehicle {args.vehicle}")
     return mission
@@ -243,14 +286,19 @@ def _fly(args: argparse.Namespace) -> int:
             speed = float(args.speed)
         except ValueError:
             raise ConfigError("--speed", "speed", f"'{args.speed}' is not a number", "give 'max' or a factor such as 1") from None
-        if not speed > 0:
-            raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give 'max' or a factor such as 1")
+        if not (math.isfinite(speed) and speed > 0):
+            raise ConfigError("--speed", "speed", f"must be a finite number > 0, got {speed}", "give 'max' or a factor such as 1")
         lockstep = bool(args.lockstep)
     plan = make_flight_plan(mission)
     run_dir = args.run_dir or new_run_dir(mission)
+    _output_path("--run-dir", run_dir, folder=True)
     if args.pose_source not in ("mocap", "autopilot") and not args.pose_source.startswith("mocap:"):
         raise ConfigError("--pose-source", "pose_source", f"unknown source '{args.pose_source}'",
                           "use mocap, mocap:udpin:HOST:PORT or autopilot")
+    if args.connect is not None:
+        _check_address("--connect", args.connect)
+    if args.pose_source.startswith("mocap:"):
+        _check_address("--pose-source", args.pose_source.split(":", 1)[1])
     if args.forward_mocap and args.pose_source == "autopilot":
         raise ConfigError("--forward-mocap", "forward_mocap", "there is no mocap to forward with --pose-source autopilot",
                           "drop --forward-mocap or use a mocap pose source")
@@ -339,8 +387,11 @@ def _plan_mission(args: argparse.Namespace) -> Mission:
         return _load(args)
     if args.world is None or args.start is None or args.goal is None:
         raise ConfigError("flight plan", "--world", "needs a MISSION, or all of --world, --start and --goal", "e.g. flight plan --world map.json --start 0,0,1 --goal 5,5,1")
-    world = load_world(args.world)
-    vehicle = load_vehicle(args.vehicle or "nano")
+    try:
+        world = load_world(args.world)
+    except ConfigError as exc:
+        raise ConfigError(f"--world {exc.source}", exc.field, exc.problem, exc.fix) from exc
+    vehicle = _option_vehicle(args.vehicle or "nano")
     # Plan on the map's own bounds: a map is not bound to one lab's flight volume.
     vehicle = dataclasses.replace(vehicle, flight_volume_m=world.bounds_m)
     data = {
@@ -351,7 +402,16 @@ def _plan_mission(args: argparse.Namespace) -> Mission:
         "filter": {"method": "line_of_sight"},
         "trajectory": {"kind": args.kind, "allocation": "limits", "time_scaling": "auto"},
     }
-    return mission_from_mapping(data, Path(args.world), vehicle=vehicle)
+    try:
+        return mission_from_mapping(data, Path(args.world), vehicle=vehicle)
+    except ConfigError as exc:
+        # The mission is made of options here: name the option, not the field they filled.
+        options = {"route.resolution_m": "--resolution", "route.margin_m": "--margin", "route.start": "--start",
+                   "route.goal": "--goal", "trajectory.kind": "--kind"}
+        option = next((o for f, o in options.items() if exc.field.startswith(f)), None)
+        if option is None:
+            raise
+        raise ConfigError(option, option[2:], exc.problem, f"give {option} a valid value ({exc.fix})") from exc
 
 
 def _plan(args: argparse.Namespace) -> int:

@@ -12,7 +12,7 @@ from types import FrameType
 from typing import Any
 
 from flight.errors import ConfigError
-from flight.files import bundled_vehicle_names, load_vehicle
+from flight.files import bundled_vehicle_names, check_number_options, load_vehicle
 from flight.mavlink.signing import load_signing_key
 from flight.mavlink.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from sim_vehicle.autopilot import AutopilotConfig
@@ -42,8 +42,8 @@ def _window(text: str) -> tuple[float, float]:
         window = (float(start), float(duration))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected START:DURATION in seconds, got '{text}'") from None
-    if window[0] < 0 or window[1] <= 0:
-        raise argparse.ArgumentTypeError(f"dropout window needs START >= 0 and DURATION > 0, got '{text}'")
+    if not (math.isfinite(window[0]) and math.isfinite(window[1]) and window[0] >= 0 and window[1] > 0):
+        raise argparse.ArgumentTypeError(f"a window needs finite START >= 0 and DURATION > 0, got '{text}'")
     return window
 
 
@@ -77,6 +77,10 @@ _PAYLOAD = _fault("T:KG", ranges=(_AT, (1e-9, math.inf, "KG must be > 0")))
 _GUST = _fault("START:DURATION:FX,FY,FZ", ranges=(_AT, (1e-9, math.inf, "DURATION must be > 0 s")))
 _WEAK_MOTOR = _fault("INDEX:SCALE", ranges=((0.0, 3.0, "INDEX must be 0, 1, 2 or 3"),
                                             (1e-9, 1.0, "SCALE must be in (0, 1]")))
+
+
+# Faster physics than this would spend minutes of wall time on one simulated second.
+_MAX_PHYSICS_RATE_HZ = 100_000.0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -231,11 +235,16 @@ def _weak_motor_text(faults: VehicleFaults) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sim-vehicle``; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="sim-vehicle: %(levelname)s %(message)s")
     try:
         mode, host, port = parse_address(args.listen, source="--listen")
-        vehicle = load_vehicle(args.vehicle)
+        try:
+            vehicle = load_vehicle(args.vehicle)
+        except ConfigError as exc:
+            inner = f"{exc.source}: {exc.field}" if exc.field and exc.field != "vehicle" else exc.source
+            raise ConfigError("--vehicle", "vehicle", f"{inner}: {exc.problem}", exc.fix) from exc
         # The hover-thrust parameter is what a user configured for the nominal frame,
         # not the true mass's: the offboard side reads it and must still meet --mass.
         nominal_hover = vehicle.hover_thrust
@@ -254,14 +263,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 speed = float(args.speed)
             except ValueError:
                 raise ConfigError("--speed", "speed", f"'{args.speed}' is not a number", "give e.g. 1 or max") from None
-            if not speed > 0:
-                raise ConfigError("--speed", "speed", f"must be > 0, got {speed}", "give e.g. 1")
+            if not (math.isfinite(speed) and speed > 0):
+                raise ConfigError("--speed", "speed", f"must be a finite number > 0, got {speed}", "give e.g. 1")
         if not (math.isfinite(args.busy_poll) and 0.0 <= args.busy_poll <= 1.0):
             raise ConfigError("--busy-poll", "busy_poll", f"must be between 0 and 1 s, got {args.busy_poll}",
                               "give e.g. 0.001, or 0 to sleep while waiting")
         if args.busy_poll and not BUSY_POLL_AVAILABLE:
             raise ConfigError("--busy-poll", "busy_poll", "busy polling needs MSG_DONTWAIT, which this platform lacks",
                               "leave --busy-poll out")
+        # Every other number: finite, and not negative but for the yaw (the checks above say more).
+        check_number_options(parser, args, may_be_negative={"start_yaw"})
+        if args.physics_rate > _MAX_PHYSICS_RATE_HZ:
+            raise ConfigError("--physics-rate", "physics_rate", f"must be <= {_MAX_PHYSICS_RATE_HZ:g} Hz, got {args.physics_rate:g}",
+                              "give e.g. 1000 (a whole multiple of the mocap rate)")
         mocap = MocapConfig(
             rate_hz=args.mocap_rate,
             position_noise_m=args.mocap_noise,

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from flight.errors import ConfigError, LinkTimeout
+from flight.files import check_number_options
 from flight.frames import (
     Quaternion,
     Vector3,
@@ -413,13 +414,23 @@ def bridge_from_args(args: Any) -> MocapBridge:
         except ValueError:
             raise ConfigError("--dropout", "dropout", f"expected START:DURATION in seconds, got '{text}'",
                               "e.g. --dropout 28:1") from None
+        if not (math.isfinite(start) and math.isfinite(duration) and start >= 0 and duration > 0):
+            raise ConfigError("--dropout", "dropout", f"needs finite START >= 0 and DURATION > 0, got '{text}'",
+                              "e.g. --dropout 28:1")
         windows.append((start, duration))
+    for name, value in (("--from", args.source_address), ("--to", args.to_address)):
+        if value is not None:
+            _check_address(name, value)
+    if args.source_address is None and args.instance < 0:
+        raise ConfigError("--instance", "instance", f"must be >= 0, got {args.instance}", "e.g. --instance 0")
     try:
         config = MocapConfig(rate_hz=args.rate, position_noise_m=args.noise, attitude_noise_rad=args.attitude_noise,
                              latency_s=args.latency, dropout_probability=args.dropout_probability,
                              dropout_mean_s=args.dropout_mean, scheduled_dropouts=tuple(windows))
     except (TypeError, ValueError) as exc:
-        raise ConfigError("sim-mocap-bridge", "mocap", str(exc), "see sim-mocap-bridge --help") from None
+        text = str(exc)
+        option = next((o for f, o in _MOCAP_OPTIONS.items() if f in text), "sim-mocap-bridge")
+        raise ConfigError(option, "mocap", text, "see sim-mocap-bridge --help") from None
     if not 1 <= args.system_id <= 255:
         raise ConfigError("--system-id", "system_id", f"must be 1..255, got {args.system_id}", "e.g. --system-id 1")
     origin = parse_origin(args.origin)
@@ -427,6 +438,22 @@ def bridge_from_args(args: Any) -> MocapBridge:
     vehicle, out = open_links(source, args.to_address, system_id=args.system_id, component_id=197,
                               timeout_s=args.timeout)
     return MocapBridge(args.autopilot, vehicle, out, config, seed=args.seed, origin=origin, timeout_s=args.timeout)
+
+
+# Which option set which field of the mocap model (for its errors).
+_MOCAP_OPTIONS = {"rate_hz": "--rate", "position_noise_m": "--noise", "attitude_noise_rad": "--attitude-noise",
+                  "latency_s": "--latency", "dropout_probability": "--dropout-probability",
+                  "dropout_mean_s": "--dropout-mean", "scheduled_dropouts": "--dropout"}
+_SCHEMES = ("udpin", "udpout", "udp", "tcp", "tcpin")
+
+
+def _check_address(option: str, url: str) -> None:
+    """A link address must be SCHEME:HOST:PORT (pymavlink would read anything else as a log file)."""
+    scheme, _, hostport = url.partition(":")
+    host, _, port = hostport.rpartition(":")
+    if scheme not in _SCHEMES or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError(option, option[2:], f"cannot use '{url}'",
+                          f"write {'|'.join(_SCHEMES)}:HOST:PORT, e.g. udpin:127.0.0.1:19410")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -442,8 +469,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sim-mocap-bridge``: 0 when stopped, 2 bad options, 3 the firmware did not answer."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
+        check_number_options(parser, args)
         bridge = bridge_from_args(args)
     except ConfigError as exc:
         print(f"sim-mocap-bridge: error: {exc}", file=sys.stderr)
