@@ -9,7 +9,15 @@ In order, each retried until answered or given up:
   from which the thrust curve is rescaled to the vehicle as it is today;
 * the setpoint-loss timeout (reported, so the user knows the autopilot's failsafe);
 * on ArduPilot, ``GUID_OPTIONS``, written and read back until bit 3 says what
-  the thrust field means; with the climb-rate meaning, ``WPNAV_SPEED_UP/DN``.
+  the thrust field means; with the climb-rate meaning, ``WPNAV_SPEED_UP/DN``;
+* on ArduPilot, its GCS failsafe made to watch this process: after ``GUID_TIMEOUT``
+  without setpoints ArduCopter only levels and holds, armed, so an offboard process
+  that dies (``kill -9``, a crash) would leave it hovering.  ``FS_GCS_ENABLE`` 0 is set
+  to 5 (Land) and ``MAV_GCS_SYSID`` (``SYSID_MYGCS`` before 4.7) to our own system
+  id, each read back: ``FS_GCS_TIMEOUT`` after our last HEARTBEAT the vehicle lands
+  and disarms.  A non-zero ``FS_GCS_ENABLE`` is the user's choice and is kept.  PX4
+  needs nothing set: ``COM_OF_LOSS_T`` after the last setpoint its failsafe takes
+  the vehicle (PX4 SITL without RC: AUTO.RTL from where it is, landed, disarmed).
 
 :class:`SetupSequence` only queues requests on the link and reads the answers
 it is handed; the offboard loop (:mod:`flight.offboard.machine`) drives it tick by tick.
@@ -32,6 +40,7 @@ from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 __all__ = ["SetupSequence"]
 
 _GUID_OPTIONS_THRUST = 8
+_FS_GCS_LAND = 5  # ArduCopter FS_GCS_ENABLE: 5 = Land
 _CLOCK_RATE_HZ = 50.0  # ATTITUDE_QUATERNION, for its time_boot_ms, with mocap poses
 _MAV_PARAM_TYPE_INT32 = 6
 _MAV_PARAM_TYPE_REAL32 = 9
@@ -112,6 +121,7 @@ class SetupSequence:
             if climb_rate:
                 for name in ("WPNAV_SPEED_UP", "WPNAV_SPEED_DN"):
                     self._steps.append(_Step(f"read {name}", self._speed_done(name), param=name))
+            self._steps.append(_Step("read FS_GCS_ENABLE", self._fs_gcs_done, param="FS_GCS_ENABLE"))
 
     def offer(self, answer: CommandAck | ParamValue) -> bool:
         """Hand over an answer from the vehicle; True if it was the one the current request waits for."""
@@ -209,6 +219,58 @@ class SetupSequence:
         self._steps.appendleft(_Step(f"set GUID_OPTIONS {want}", verified, param="GUID_OPTIONS",
                                      set_value=float(want), param_type=_MAV_PARAM_TYPE_INT32))
         return None
+
+    def _fs_gcs_done(self, answer: Answer) -> str | None:
+        """FS_GCS_ENABLE read: 0 is set to Land; then the GCS system id, for the failsafe to watch us."""
+        if not isinstance(answer, ParamValue):
+            self._event("setup: FS_GCS_ENABLE not reported: if this process dies, nothing lands the vehicle "
+                        "(GUID_TIMEOUT only levels and holds)")
+            return None
+        value = int(answer.value)
+        self._steps.appendleft(_Step("read MAV_GCS_SYSID", self._gcs_sysid_done("MAV_GCS_SYSID"), param="MAV_GCS_SYSID"))
+        if value != 0:
+            self._event(f"setup: FS_GCS_ENABLE = {value} kept: the GCS failsafe's own action if this process dies")
+            return None
+
+        def verified(echo: Answer) -> str | None:
+            if isinstance(echo, ParamValue) and int(echo.value) == _FS_GCS_LAND:
+                self._event(f"setup: FS_GCS_ENABLE set to {_FS_GCS_LAND} and verified: the vehicle lands if this process dies")
+                return None
+            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
+            return f"setting FS_GCS_ENABLE to {_FS_GCS_LAND} failed ({got}); the vehicle would hover on if this process died"
+
+        self._steps.appendleft(_Step(f"set FS_GCS_ENABLE {_FS_GCS_LAND}", verified, param="FS_GCS_ENABLE",
+                                     set_value=float(_FS_GCS_LAND), param_type=_MAV_PARAM_TYPE_INT32))
+        return None
+
+    def _gcs_sysid_done(self, name: str) -> Callable[[Answer], str | None]:
+        """The GCS system id (MAV_GCS_SYSID; SYSID_MYGCS before Copter 4.7) set to ours, read back."""
+        # The link's own codec holds the system id every packet of ours carries.
+        own = int(self._link._mav.srcSystem)
+
+        def done(answer: Answer) -> str | None:
+            if not isinstance(answer, ParamValue):
+                if name == "MAV_GCS_SYSID":
+                    self._steps.appendleft(_Step("read SYSID_MYGCS", self._gcs_sysid_done("SYSID_MYGCS"), param="SYSID_MYGCS"))
+                    return None
+                self._event("setup: neither MAV_GCS_SYSID nor SYSID_MYGCS reported: the GCS failsafe may not watch this process")
+                return None
+            if int(answer.value) == own:
+                self._event(f"setup: {name} = {own}: the GCS failsafe watches this process's HEARTBEAT")
+                return None
+
+            def verified(echo: Answer) -> str | None:
+                if isinstance(echo, ParamValue) and int(echo.value) == own:
+                    self._event(f"setup: {name} set to {own} (was {int(answer.value)}) and verified: "
+                                "the GCS failsafe watches this process's HEARTBEAT")
+                    return None
+                got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
+                return f"setting {name} to {own} failed ({got}); the GCS failsafe would not see this process die"
+
+            self._steps.appendleft(_Step(f"set {name} {own}", verified, param=name, set_value=float(own),
+                                         param_type=_MAV_PARAM_TYPE_INT32))
+            return None
+        return done
 
     def _speed_done(self, name: str) -> Callable[[Answer], str | None]:
         def done(answer: Answer) -> str | None:

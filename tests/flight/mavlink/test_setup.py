@@ -103,3 +103,70 @@ def test_that_ardupilot_fails_setup_when_guid_options_will_not_hold_the_thrust_b
     # Assert: refused with the reason, before anything arms
     assert not done
     assert why == "setting GUID_OPTIONS to 8 failed (it holds 0); thrust would not mean thrust"
+
+
+def _against(setup: SetupSequence, link: MavlinkLink, theirs: MemoryTransport, params: dict[str, float],
+             sticky: bool = True) -> tuple[bool, str | None, dict[str, float]]:
+    """Run ``setup`` against a scripted ArduPilot holding ``params`` (a name not in it is never answered;
+    ``sticky`` False: writes do not hold); returns (done, why, the parameters after)."""
+    now, done, why = 0.0, False, None
+    while not done and why is None and now < 120.0:
+        done, why = setup.advance(now)
+        link.flush()
+        for m in _sent(theirs):
+            kind = m.get_type()
+            if kind == "COMMAND_LONG":
+                setup.offer(CommandAck(int(m.command), 0))
+            elif kind in ("PARAM_REQUEST_READ", "PARAM_SET") and m.param_id in params:
+                if kind == "PARAM_SET" and sticky:
+                    params[m.param_id] = float(m.param_value)
+                setup.offer(ParamValue(m.param_id, params[m.param_id], 6))
+        now += TIMEOUT_S / 5
+    return done, why, params
+
+
+_ARDUCOPTER = {"MOT_THST_HOVER": 0.39, "GUID_TIMEOUT": 3.0, "GUID_OPTIONS": 8.0}
+
+
+def test_that_ardupilot_setup_makes_its_gcs_failsafe_land_when_this_process_dies() -> None:
+    # Fixture: ArduCopter 4.7 with its defaults: no GCS failsafe, a ground station's system id
+    setup, events, link, theirs = _sequence(ARDUPILOT)
+    # Test
+    done, why, params = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 0.0, "MAV_GCS_SYSID": 255.0})
+    # Assert: Land on GCS loss, and we (system 1) are the GCS it watches
+    assert done and why is None
+    assert params["FS_GCS_ENABLE"] == 5.0 and params["MAV_GCS_SYSID"] == 1.0
+    assert "setup: FS_GCS_ENABLE set to 5 and verified: the vehicle lands if this process dies" in events
+    assert any(e.startswith("setup: MAV_GCS_SYSID set to 1 (was 255) and verified") for e in events)
+
+
+def test_that_a_users_gcs_failsafe_is_kept_and_an_older_copter_gets_sysid_mygcs() -> None:
+    # Fixture: Copter before 4.7 (SYSID_MYGCS), its GCS failsafe already set to RTL by the user
+    setup, events, link, theirs = _sequence(ARDUPILOT)
+    # Test
+    done, why, params = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 1.0, "SYSID_MYGCS": 255.0})
+    # Assert
+    assert done and why is None
+    assert params["FS_GCS_ENABLE"] == 1.0 and params["SYSID_MYGCS"] == 1.0
+    assert "setup: FS_GCS_ENABLE = 1 kept: the GCS failsafe's own action if this process dies" in events
+
+
+def test_that_an_ardupilot_without_a_gcs_failsafe_is_flown_with_a_warning() -> None:
+    # Fixture: no FS_GCS_ENABLE at all (the bundled emulator's ArduPilot flavour)
+    setup, events, link, theirs = _sequence(ARDUPILOT)
+    # Test
+    done, why, _ = _against(setup, link, theirs, dict(_ARDUCOPTER))
+    # Assert
+    assert done and why is None
+    assert any(e.startswith("setup: FS_GCS_ENABLE not reported: if this process dies, nothing lands") for e in events)
+
+
+def test_that_ardupilot_setup_fails_when_the_gcs_failsafe_will_not_hold() -> None:
+    # Fixture: writes that do not stick
+    setup, _, link, theirs = _sequence(ARDUPILOT)
+    # Test
+    done, why, _ = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 0.0, "MAV_GCS_SYSID": 255.0}, sticky=False)
+    # Assert: refused before anything arms
+    assert not done
+    assert why == "setting FS_GCS_ENABLE to 5 failed (it holds 0); the vehicle would hover on if this process died"
+
