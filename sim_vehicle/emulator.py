@@ -154,20 +154,6 @@ class EmulatorStats:
     """What the link faults did to the vehicle port's traffic in (offboard to vehicle)."""
     link_down: LinkFaultCounts = field(default_factory=LinkFaultCounts)
     """What the link faults did to the vehicle port's traffic out (vehicle to offboard)."""
-
-
-class VehicleSim:
-    """The simulated vehicle: dynamics, autopilot and mocap, advanced tick by tick (no I/O)."""
-
-    def __init__(self, config: EmulatorConfig) -> None:
-        self.config = config
-        self._tick_s = config.tick_s
-        self._steps = config.steps_per_tick
-        faults = config.vehicle_faults
-        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale)
-        self.faults = FaultSchedule(faults, self.quad) if faults.scheduled else None
-        self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
-        flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
     mocap_outliers: int = 0
     """Mocap frames with an outlier position (this and the fields below: see :meth:`VehicleSim.count_faults`)."""
     mocap_jumped: int = 0
@@ -184,6 +170,20 @@ class VehicleSim:
     """Payloads attached so far."""
     gust_steps: int = 0
     """Physics steps with a gust acting."""
+
+
+class VehicleSim:
+    """The simulated vehicle: dynamics, autopilot and mocap, advanced tick by tick (no I/O)."""
+
+    def __init__(self, config: EmulatorConfig) -> None:
+        self.config = config
+        self._tick_s = config.tick_s
+        self._steps = config.steps_per_tick
+        faults = config.vehicle_faults
+        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale)
+        self.faults = FaultSchedule(faults, self.quad) if faults.scheduled else None
+        self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
+        flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
         self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
         self.tick_index = 0
