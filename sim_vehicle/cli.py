@@ -364,9 +364,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{stats.vision_received} vision poses in, {stats.peers} peers, {stats.ignored_setpoints} setpoints from "
           f"other peers ignored, {stats.gcs_packets} GCS-link packets in", flush=True)
     print(f"sim-vehicle rejected: {stats.foreign_packets} addressed elsewhere, {stats.unknown_packets} unknown ids, "
-          f"{stats.rejected_attitudes} setpoints with a bad quaternion, {stats.rejected_thrusts} with a bad thrust, "
-          f"{stats.rejected_commands} commands with bad parameters (DENIED), {stats.rejected_params} parameter sets; "
-          f"{stats.unhandled_packets} packets not acted on", flush=True)
+          f"{stats.rejected_attitudes} setpoints with a NaN or non-unit quaternion, {stats.rejected_thrusts} with a "
+          f"NaN or out-of-range thrust, {stats.rejected_commands} commands with absurd parameters (DENIED), "
+          f"{stats.rejected_params} parameter sets; {stats.unhandled_packets} packets not acted on", flush=True)
     if config.link_faults.active:
         print(f"sim-vehicle link faults {config.link_faults.describe()}: up {stats.link_up.describe()}; "
               f"down {stats.link_down.describe()}", flush=True)
