@@ -15,7 +15,8 @@ In order, each retried until answered or given up:
   that dies (``kill -9``, a crash) would leave it hovering.  ``FS_GCS_ENABLE`` 0 is set
   to 5 (Land) and ``MAV_GCS_SYSID`` (``SYSID_MYGCS`` before 4.7) to our own system
   id, each read back: ``FS_GCS_TIMEOUT`` after our last HEARTBEAT the vehicle lands
-  and disarms.  A non-zero ``FS_GCS_ENABLE`` is the user's choice and is kept.  PX4
+  and disarms.  A non-zero ``FS_GCS_ENABLE`` (the user's, for a ground station) is
+  kept with its GCS system id.  PX4
   needs nothing set: ``COM_OF_LOSS_T`` after the last setpoint its failsafe takes
   the vehicle (PX4 SITL without RC: AUTO.RTL from where it is, landed, disarmed).
 
@@ -227,10 +228,12 @@ class SetupSequence:
                         "(GUID_TIMEOUT only levels and holds)")
             return None
         value = int(answer.value)
-        self._steps.appendleft(_Step("read MAV_GCS_SYSID", self._gcs_sysid_done("MAV_GCS_SYSID"), param="MAV_GCS_SYSID"))
         if value != 0:
-            self._event(f"setup: FS_GCS_ENABLE = {value} kept: the GCS failsafe's own action if this process dies")
+            # A GCS failsafe the user set up watches the user's ground station: theirs to keep.
+            self._event(f"setup: FS_GCS_ENABLE = {value} kept, with its ground station: if this process dies "
+                        "while that ground station stays, GUID_TIMEOUT only levels and holds")
             return None
+        self._steps.appendleft(_Step("read MAV_GCS_SYSID", self._gcs_sysid_done("MAV_GCS_SYSID"), param="MAV_GCS_SYSID"))
 
         def verified(echo: Answer) -> str | None:
             if isinstance(echo, ParamValue) and int(echo.value) == _FS_GCS_LAND:

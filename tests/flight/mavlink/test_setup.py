@@ -140,15 +140,26 @@ def test_that_ardupilot_setup_makes_its_gcs_failsafe_land_when_this_process_dies
     assert any(e.startswith("setup: MAV_GCS_SYSID set to 1 (was 255) and verified") for e in events)
 
 
-def test_that_a_users_gcs_failsafe_is_kept_and_an_older_copter_gets_sysid_mygcs() -> None:
-    # Fixture: Copter before 4.7 (SYSID_MYGCS), its GCS failsafe already set to RTL by the user
+def test_that_a_users_gcs_failsafe_is_kept_with_its_ground_station() -> None:
+    # Fixture: the user's GCS failsafe (RTL) watching the user's ground station (255)
     setup, events, link, theirs = _sequence(ARDUPILOT)
     # Test
-    done, why, params = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 1.0, "SYSID_MYGCS": 255.0})
+    done, why, params = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 1.0, "MAV_GCS_SYSID": 255.0})
+    # Assert: neither touched, and the gap said
+    assert done and why is None
+    assert params["FS_GCS_ENABLE"] == 1.0 and params["MAV_GCS_SYSID"] == 255.0
+    assert any(e.startswith("setup: FS_GCS_ENABLE = 1 kept, with its ground station") for e in events)
+
+
+def test_that_an_older_copter_gets_sysid_mygcs() -> None:
+    # Fixture: Copter before 4.7: SYSID_MYGCS, no MAV_GCS_SYSID
+    setup, events, link, theirs = _sequence(ARDUPILOT)
+    # Test
+    done, why, params = _against(setup, link, theirs, {**_ARDUCOPTER, "FS_GCS_ENABLE": 0.0, "SYSID_MYGCS": 255.0})
     # Assert
     assert done and why is None
-    assert params["FS_GCS_ENABLE"] == 1.0 and params["SYSID_MYGCS"] == 1.0
-    assert "setup: FS_GCS_ENABLE = 1 kept: the GCS failsafe's own action if this process dies" in events
+    assert params["FS_GCS_ENABLE"] == 5.0 and params["SYSID_MYGCS"] == 1.0
+    assert any(e.startswith("setup: SYSID_MYGCS set to 1 (was 255) and verified") for e in events)
 
 
 def test_that_an_ardupilot_without_a_gcs_failsafe_is_flown_with_a_warning() -> None:
