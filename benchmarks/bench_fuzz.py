@@ -220,7 +220,7 @@ class Offboard:
 
     def __init__(self) -> None:
         mine, self.vehicle = memory_pair()
-        self.link = MavlinkLink(mine)
+        self.link = MavlinkLink(mine)  # type: ignore[arg-type]  # MemoryTransport has no fileno(): never selected on
         mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self.vehicle.send(bytes(mav.heartbeat_encode(2, 12, 1, 0, 3).pack(mav)))
         self.link.poll(0.0)

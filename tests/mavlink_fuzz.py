@@ -60,8 +60,8 @@ def _codes(fmt: str) -> list[tuple[str, int]]:
 
 def _field(code: str) -> st.SearchStrategy[Any]:
     if code in "fd":
-        width = 32 if code == "f" else 64
-        return st.one_of(st.sampled_from(FLOAT_SPECIALS), st.floats(width=width, allow_nan=True, allow_infinity=True))
+        floats = st.floats(width=32) if code == "f" else st.floats()  # NaN and infinities included
+        return st.one_of(st.sampled_from(FLOAT_SPECIALS), floats)
     low, high = _INT_RANGES[code]
     return st.one_of(st.sampled_from((low, high, 0, 1)), st.integers(low, high))
 
