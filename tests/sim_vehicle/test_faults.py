@@ -317,3 +317,20 @@ def test_that_a_lockstep_hover_through_20_percent_loss_and_jitter_completes(tmp_
     largest = summary["position_error"]["max"]
     assert max(average[:2]) < 0.002 and average[2] < 0.003
     assert max(largest[:2]) < 0.008 and largest[2] < 0.025
+
+
+@pytest.mark.slow
+def test_that_a_real_time_hover_through_the_emulators_link_faults_completes(tmp_path: Path) -> None:
+    # Fixture: real time at twice the speed; whole datagrams lost, delayed and duplicated on the emulator's clock
+    mission = _short_hover(tmp_path)
+    # Test
+    summary = fly(load_mission(mission), RunOptions(
+        lockstep=False, speed=2.0, run_dir=tmp_path / "run",
+        emulator_args=("--link-loss", "0.1", "--link-delay", "0.01", "--link-jitter", "0.005", "--link-duplicate",
+                       "0.02", "--seed", "2")))
+    # Assert: completed, in the hover's neighbourhood.  Real time depends on the machine's load: measured
+    # average 0.8, 0.8, 2.9 mm (max 13 mm) at speed 1 on a quiet machine, up to 7.7 mm average at speed 2
+    # on a busy one; the bound leaves room for that, not for poses or setpoints lost wholesale.
+    assert summary["outcome"] == "COMPLETED", summary["outcome_message"]
+    assert max(summary["position_error"]["average"]) < 0.02
+    assert max(summary["position_error"]["max"]) < 0.08
