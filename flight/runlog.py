@@ -5,9 +5,10 @@ control tick to ``samples.csv`` and every event to ``events.jsonl`` while the ve
 flies, so that an offboard process killed mid-flight (``kill -9``, a power cut) leaves
 its run directory readable up to its last flush:
 
-* rows are kept in memory and written together, one ``write`` per flush: at least
-  every :data:`FLUSH_PERIOD_S` of flight time and at every event, so a crash loses at
-  most that much of the flight (the control loop's hot path only appends a tuple);
+* each row is formatted as it comes (8 us a row here: spread over the ticks, not a
+  millisecond's burst every flush in the control loop's latency), kept in memory and
+  written together, one ``write`` per flush: at least every :data:`FLUSH_PERIOD_S` of
+  flight time and at every event, so a crash loses at most that much of the flight;
 * each flush hands the bytes to the operating system, which keeps them when the
   process dies; a crash of the operating system itself may still lose what it had not
   written to the disk;
@@ -72,7 +73,7 @@ class RunLog:
     def __init__(self, run_dir: Path, *, flush_period_s: float = FLUSH_PERIOD_S) -> None:
         self.run_dir = run_dir
         self._period_s = flush_period_s
-        self._rows: list[tuple[float, ...]] = []
+        self._rows: list[str] = []
         self._events: list[str] = []
         self._events_seen = 0
         self._next_flush_s = -math.inf
@@ -87,8 +88,8 @@ class RunLog:
         self._samples.flush()
 
     def sample(self, row: tuple[float, ...]) -> None:
-        """One control tick (hot path): kept, and written once ``flush_period_s`` of flight time has gone by."""
-        self._rows.append(row)
+        """One control tick (hot path): formatted, kept, and written once ``flush_period_s`` of flight time has gone by."""
+        self._rows.append(_ROW_FORMAT % row)
         if row[0] >= self._next_flush_s:
             self.flush()
             self._next_flush_s = row[0] + self._period_s
@@ -102,8 +103,7 @@ class RunLog:
     def flush(self) -> None:
         """Write the rows and events gathered so far (one write per file) and hand them to the system."""
         if self._samples is not None and self._rows:
-            fmt = _ROW_FORMAT
-            self._samples.write("".join([fmt % row for row in self._rows]))
+            self._samples.write("".join(self._rows))
             self._samples.flush()
         self._rows.clear()
         if self._event_file is not None and self._events:
