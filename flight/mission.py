@@ -316,7 +316,7 @@ def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: Vehicl
         takeoff_speed_m_s=top.number("takeoff_speed_m_s", 0.5),
         hold_s=top.number("hold_s", 2.0, strict=False),
         land_speed_m_s=top.number("land_speed_m_s", 0.3),
-        pose_timeout_s=top.number("pose_timeout_s", 0.5),
+        pose_timeout_s=top.number("pose_timeout_s", 0.5, maximum=10.0),  # longer blind coasting is no failsafe
         emulator=emulator,
         raw=data,
     )
