@@ -490,6 +490,39 @@ def test_that_a_trajectory_beyond_thrust_or_tilt_is_refused_before_arming(
     _assert_clear(info.value, path, None)
 
 
+# Well-formed numbers that would still hang, exhaust memory or fly blind: refused, by field.
+EXTREMES = [
+    (("route", "resolution_m"), 1e-4, "route.resolution_m"),       # a grid of 1e13 cells
+    (("trajectory", "speed_m_s"), 1e-9, "trajectory.speed_m_s"),   # a trajectory of 1e10 s
+    (("trajectory", "segment_time_s"), 1e7, "trajectory.segment_time_s"),
+    (("pose_timeout_s",), 1e6, "pose_timeout_s"),                  # coasting blind for days
+    (("emulator", "physics_rate_hz"), 1e12, "emulator.physics_rate_hz"),  # hours per tick
+]
+
+
+@SETTINGS
+@given(data=st.data())
+def test_that_well_formed_but_extreme_numbers_are_refused_by_field(
+        data: st.DataObject, tmp_path_factory: pytest.TempPathFactory) -> None:
+    # Fixture: a planned or explicit mission with one extreme value.
+    key, value, field = data.draw(st.sampled_from(EXTREMES))
+    pool = PLANNED_MISSIONS if key == ("route", "resolution_m") else [p for p in MISSIONS if p not in PLANNED_MISSIONS]
+    doc = _mission_doc(data.draw(st.sampled_from(pool)))
+    if key[0] == "trajectory":
+        doc["trajectory"] = {k: v for k, v in doc["trajectory"].items() if k not in ("speed_m_s", "segment_time_s", "segment_times_s")}
+    if len(key) > 1:
+        doc.setdefault(key[0], {})
+    doc = _replaced(doc, key, value)
+    path = tmp_path_factory.mktemp("extreme") / "mission.yaml"
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    # Test
+    with pytest.raises(ConfigError) as info:
+        _plan_file(path)
+    # Assert
+    assert info.value.field == field, str(info.value)
+    _assert_clear(info.value, path, None)
+
+
 # --- end to end: `flight fly BAD.yaml` --------------------------------------------------------
 
 def _processes_with(marker: str) -> list[int]:
