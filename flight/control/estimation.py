@@ -22,8 +22,15 @@ pose sent with fresh stamps) and is treated as a dropout, coasted through and,
 if long, the caller's pose timeout.  A pose outside the innovation gate is an
 ``OUTLIER``: farther from the prediction than ``gate_sigmas`` standard
 deviations of the innovation (the filter's predicted position covariance plus
-the measurement noise) and than ``gate_floor_m``, or farther from the last
-fused position than the vehicle can fly since then (``max_speed_m_s``).
+the measurement noise) and than ``gate_floor_m``, and not continuous with
+the pose before it (that one fused, and this one no farther from it than the
+vehicle can fly in between: ``max_speed_m_s`` times the time, plus
+``gate_floor_m``); or, whatever the covariance says, farther than that
+from the last fused estimate.  The second condition keeps real motion the
+model did not predict (a vehicle disarmed in flight falling, a collision, a
+gust): it moves continuously from pose to pose, where an outlier or a jump
+leaps.  An outlier closer than that reach (11 cm at 100 Hz and 6 m/s) is
+fused, and the filter's gain shrinks it.
 
 A jump of the pose source (every later sample offset the same way: a tracker
 re-calibrated, a rigid body re-identified) is rejected at first like an
@@ -34,7 +41,7 @@ the filter is moved onto them (``RELOCKED``, the offset in
 leave the loop on a prediction that only drifts, which ends in the pose
 timeout; re-locking keeps the loop closed on what the source now says, and
 the caller decides what a frame that moved means for the flight (the offboard
-loop lands from where the vehicle is, see :mod:`flight.offboard.machine`).
+loop lands from where the vehicle is, see :mod:`flight.offboard.control_loop`).
 ``relock_after_s`` is shorter than the offboard loop's pose timeout, so a jump
 re-locks before it would fail safe as pose lost.
 """
@@ -105,7 +112,7 @@ class EstimatorConfig:
     initial_bias_m_s2: float = 1.0
     gate_sigmas: float = 10.0
     gate_floor_m: float = 0.05
-    max_speed_m_s: float = 50.0
+    max_speed_m_s: float = 20.0
     relock_after_s: float = 0.2
     relock_consistency_m: float = 0.03
     reject_repeats: bool = True
@@ -254,6 +261,8 @@ class PoseEstimator:
         self._run_offset: Vector3 | None = None
         self._run_count = 0
         self._relock_offset: Vector3 = (0.0, 0.0, 0.0)
+        self._fused_m: Vector3 = (0.0, 0.0, 0.0)  # the last position fused
+        self._previous_fused = False  # whether the last pose received was fused
 
     @property
     def config(self) -> EstimatorConfig:
@@ -318,6 +327,7 @@ class PoseEstimator:
             return PoseVerdict.STALE  # stale or duplicated sample: ignore, never rewind
         self._newest_capture_s = capture_time_s
         previous, self._previous = self._previous, (position_m, attitude)
+        previous_fused, self._previous_fused = self._previous_fused, False
         if cfg.reject_repeats and previous == (position_m, attitude):
             return PoseVerdict.FROZEN
         verdict = PoseVerdict.FUSED
@@ -325,9 +335,12 @@ class PoseEstimator:
             px, py, pz, var = f.predicted(dt, q, acceleration_m_s2)
             offset = (position_m[0] - px, position_m[1] - py, position_m[2] - pz)
             innovation = math.hypot(*offset)
+            reach = cfg.max_speed_m_s * dt + cfg.gate_floor_m  # the farthest the vehicle flies since
             jump = math.hypot(position_m[0] - f.px, position_m[1] - f.py, position_m[2] - f.pz)
+            # Continuous with the pose before, itself fused: the vehicle moved there.
+            continuous = previous_fused and math.dist(position_m, self._fused_m) <= reach
             gate = max(cfg.gate_sigmas * math.sqrt(var + r), cfg.gate_floor_m)
-            if innovation > gate or jump > cfg.max_speed_m_s * dt + cfg.gate_floor_m:
+            if (innovation > gate and not continuous) or jump > reach:
                 if not self._relock_due(capture_time_s, offset):
                     return PoseVerdict.OUTLIER
                 # A jump of the source: move the filter onto it (the covariance is kept: the
@@ -345,6 +358,8 @@ class PoseEstimator:
         self._newest_capture_s = capture_time_s
         self._last_receive_s = receive_time_s
         self._previous = (position_m, attitude)
+        self._fused_m = position_m
+        self._previous_fused = True
         self._attitude = attitude
         self._yaw_rad = euler_from_quaternion(attitude)[2]
 

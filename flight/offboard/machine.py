@@ -153,21 +153,12 @@ class OffboardFlight(PhaseSteps):
                         self._tick(now, pose_arrived)  # at once, not at the next pose
                 link.flush()
         finally:
-            self._close_anomalies()
+            self._link_anomalies()
             self._result.wall_time_s = time.monotonic() - wall_start
             self._result.sim_time_s = self._now
             if self._rows:
                 self._result.samples = np.asarray(self._rows, dtype=float)
         return self._result
-
-    def _close_anomalies(self) -> None:
-        """The link's counts of bad and unknown packets join the flight's; one line with every count."""
-        counts = self._result.anomalies
-        stats = self._link.stats
-        counts["bad_packets"] = stats.bad_packets
-        counts["unknown_packets"] = stats.unknown_packets
-        words = ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in counts.items() if n)
-        self._event(f"anomalies: {words or 'none'}")
 
     def _check_connect_timeout(self, waited_s: float) -> None:
         cfg = self._config

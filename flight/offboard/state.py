@@ -212,7 +212,18 @@ class FlightState:
     def _said(self) -> str:
         return f" (the vehicle said: '{self._last_text}')" if self._last_text else ""
 
+    def _link_anomalies(self) -> None:
+        """The link's counts of bad and unknown packets join the flight's."""
+        counts = self._result.anomalies
+        stats = self._link.stats
+        counts["bad_packets"] = stats.bad_packets
+        counts["unknown_packets"] = stats.unknown_packets
+
     def _finish(self, outcome: Outcome, why: str) -> None:
+        # Every count in one line, just before the line that says how the flight ended.
+        self._link_anomalies()
+        words = ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in self._result.anomalies.items() if n)
+        self._event(f"anomalies: {words or 'none'}")
         self._result.outcome = outcome
         self._event(why)
         self.phase = Phase.DONE

@@ -307,6 +307,8 @@ def test_that_a_dropout_is_dead_reckoned_on_the_input_plus_the_learned_bias() ->
 
 HOVER = np.array([0.3, -0.2, 1.9])
 HOVER_NOISE_M = 0.002  # the emulator's default mocap noise
+FLIGHT = EstimatorConfig(max_speed_m_s=6.0)
+"""As the offboard loop tunes it for the nano profile: twice its 3 m/s."""
 
 
 def hover_stream(seconds: float, seed: int) -> list[tuple[float, tuple[float, float, float]]]:
@@ -328,7 +330,7 @@ def test_that_a_30_cm_outlier_in_a_hover_stream_is_rejected_and_the_estimate_sta
     t_out, p_out = stream[k]
     wild = tuple(float(v) for v in np.array(p_out) + 0.3 * direction / np.linalg.norm(direction))
     bad = [*stream[:k], (t_out, wild), *stream[k + 1:]]
-    estimator = PoseEstimator()
+    estimator = PoseEstimator(FLIGHT)
 
     # Test
     verdicts = []
@@ -362,12 +364,12 @@ def test_that_duplicated_and_reordered_poses_give_the_estimate_of_the_clean_sequ
             arrived.append(clean[k])
         k += 1
     duplicates = len(arrived) - len(clean)
-    faulty, reference = PoseEstimator(), PoseEstimator()
+    faulty, reference = PoseEstimator(FLIGHT), PoseEstimator(FLIGHT)
 
     # Test
     verdicts = fly_stream(faulty, arrived)
     fly_stream(reference, [s for i, s in enumerate(clean) if i not in late])
-    full = PoseEstimator()
+    full = PoseEstimator(FLIGHT)
     fly_stream(full, clean)
 
     # Assert: every duplicate and every late pose ignored as stale; the estimate is exactly that of the
@@ -386,7 +388,7 @@ def test_that_a_frozen_source_is_a_dropout_coasted_through() -> None:
     frozen_from = 100
     for i in range(frozen_from + 1, frozen_from + 30):
         positions[i] = positions[frozen_from]
-    estimator = PoseEstimator()
+    estimator = PoseEstimator(FLIGHT)
 
     # Test
     verdicts = []
@@ -421,7 +423,7 @@ def test_that_a_jump_of_the_source_is_refused_then_relocked_on() -> None:
     stream = hover_stream(2.0, 41)
     jump = np.array([0.4, 0.0, 0.1])
     jumped = [(t, tuple(float(v) for v in np.array(p) + (jump if t >= 1.0 - 1e-9 else 0.0))) for t, p in stream]
-    estimator = PoseEstimator()
+    estimator = PoseEstimator(FLIGHT)
 
     # Test
     verdicts = fly_stream(estimator, jumped)
@@ -447,7 +449,7 @@ def test_that_random_outliers_never_relock() -> None:
             t, p = stream[i]
             stream[i] = (t, tuple(float(v) for v in np.array(p) + 0.3 * d / np.linalg.norm(d)))
             wild.add(i)
-    estimator = PoseEstimator()
+    estimator = PoseEstimator(FLIGHT)
 
     # Test
     verdicts = fly_stream(estimator, stream)
@@ -483,3 +485,25 @@ def test_that_without_the_gate_every_newer_pose_is_fused() -> None:
 
     # Assert
     assert verdict is PoseVerdict.FUSED
+
+
+def test_that_real_motion_the_model_does_not_predict_is_followed_not_refused() -> None:
+    # Fixture: hover, then the vehicle is disarmed in flight: the input still says hover (zero
+    # acceleration), the truth falls at g for 0.4 s
+    stream = hover_stream(1.0, 81)
+    rng = np.random.default_rng(82)
+    falling = []
+    for k in range(1, 41):
+        t = 1.0 + k * DT
+        drop = 0.5 * 9.81 * (k * DT) ** 2
+        falling.append((t, tuple(float(v) for v in HOVER - (0.0, 0.0, drop) + rng.normal(0.0, HOVER_NOISE_M, 3))))
+    estimator = PoseEstimator(FLIGHT)
+
+    # Test
+    fly_stream(estimator, stream)
+    verdicts = fly_stream(estimator, falling)
+
+    # Assert: every pose of the fall fused, and the estimate went down with it (within 5 cm
+    # at the end, falling at 3.9 m/s)
+    assert verdicts == [PoseVerdict.FUSED] * len(falling)
+    assert abs(estimator.estimate(falling[-1][0]).position_m[2] - falling[-1][1][2]) < 0.05
