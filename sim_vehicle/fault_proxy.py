@@ -287,7 +287,9 @@ class _Proxy:
     def counters(self) -> str:
         up = self.up.counts.describe() if self.up is not None else f"no faults, {self.passed_up} passed"
         down = self.down.counts.describe() if self.down is not None else f"no faults, {self.passed_down} passed"
-        return f"up {up}; down {down}"
+        unsent = [f"{side.unsendable} unsent to the {side.name} side (it has not spoken yet, or its buffer was full)"
+                  for side in (self.vehicle, self.ground) if side is not None and side.unsendable]
+        return f"up {up}; down {down}" + "".join(f"; {text}" for text in unsent)
 
     def wait_for_ground(self, wait_s: float, report_s: float) -> str | None:
         """Wait, bounded, for the ground side: the first datagram (UDP) or its connection (TCP).
