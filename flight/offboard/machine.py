@@ -39,7 +39,7 @@ time), which sees every stamped message of the autopilot.
 Failsafes: a pose older than ``pose_timeout_s`` (the estimator coasts until
 then) switches the autopilot to its land mode (PX4 AUTO.LAND, ArduPilot LAND)
 and stops closing the loop; leaving the geofence lands from where the vehicle
-is; a silent autopilot (no HEARTBEAT for ``link_timeout_s``) is ``LINK_LOST``
+is; a silent autopilot (nothing from it for ``link_timeout_s``) is ``LINK_LOST``
 (the flight waits ``link_lost_wait_s`` for the link to return, then asks an
 armed vehicle to land); an interrupt lands from where the vehicle is.
 """
@@ -217,7 +217,12 @@ class OffboardFlight(PhaseSteps):
 
     def _absorb(self, events: list[Event], now: float) -> bool:
         pose_arrived = False
+        heard = False
         for ev in events:
+            # Any message of the autopilot proves the link (telemetry comes at tens of Hz, its
+            # HEARTBEAT at 1 Hz: three lost heartbeats in a row are likely on a lossy link).
+            # Mocap may come from another system, the lockstep tick from the simulation itself.
+            heard = heard or not isinstance(ev, (MocapPose, TickRequest))
             if isinstance(ev, MocapPose):
                 if self._from_autopilot:
                     continue
@@ -253,6 +258,8 @@ class OffboardFlight(PhaseSteps):
                 self._now = max(self._now, now)
                 self._last_text = ev.text
                 self._event(f"vehicle says: {ev.text}")
+        if heard:
+            self._last_heard_s = now
         return pose_arrived
 
     def _forward(self, pose: MocapPose, now: float) -> None:
@@ -362,13 +369,13 @@ class OffboardFlight(PhaseSteps):
         """True (and the phase changed) when the autopilot has been silent too long."""
         cfg = self._config
         gap, self._link_gap = self._link_gap, False
-        if self.phase is Phase.CONNECT or not (gap or now - self._last_heartbeat_s > cfg.link_timeout_s):
+        if self.phase is Phase.CONNECT or not (gap or now - self._last_heard_s > cfg.link_timeout_s):
             return False
+        silent = f"nothing from the autopilot (no HEARTBEAT, no telemetry) for {cfg.link_timeout_s:g} s"
         if self.phase in BEFORE_ARMING:
-            self._finish(Outcome.LINK_LOST, f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s (before arming)")
+            self._finish(Outcome.LINK_LOST, f"failsafe: {silent} (before arming)")
             return True
-        self._event(f"failsafe: no HEARTBEAT for {cfg.link_timeout_s:g} s; link lost, waiting up to "
-                    f"{cfg.link_lost_wait_s:g} s for it to return")
+        self._event(f"failsafe: {silent}; link lost, waiting up to {cfg.link_lost_wait_s:g} s for it to return")
         self._enter(Phase.LINK_LOST)
         self._pending = None
         return True

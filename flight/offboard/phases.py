@@ -431,7 +431,7 @@ class PhaseSteps(ControlLoop):
         # link is used to ask it to land).
         cfg = self._config
         hb = self._last_heartbeat
-        back = now - self._last_heartbeat_s <= cfg.link_timeout_s and hb is not None
+        back = now - self._last_heard_s <= cfg.link_timeout_s and hb is not None
         if back and hb is not None:
             if not hb.armed:
                 self._finish(Outcome.LINK_LOST, "link back: the vehicle is disarmed")

@@ -96,6 +96,7 @@ class FlightState:
         self._t0: float | None = None
         self._last_heartbeat: Heartbeat | None = None
         self._last_heartbeat_s = -math.inf
+        self._last_heard_s = -math.inf  # any message of the autopilot (the link watchdog's)
         self._next_heartbeat_s = 0.0
         self._landed_state = 0
         self._landed_since: float | None = None

@@ -196,7 +196,7 @@ def test_that_a_lost_link_ends_landed_and_disarmed_and_says_so(tmp_path: Path, m
     # Assert: PX4's own setpoint-loss failsafe landed it; the flight says why.
     assert summary["outcome"] == "LINK_LOST"
     text = events(summary)
-    assert any(t.startswith("failsafe: no HEARTBEAT for 3 s; link lost") for t in text), text
+    assert any(t.startswith("failsafe: nothing from the autopilot (no HEARTBEAT, no telemetry) for 3 s; link lost") for t in text), text
     assert "link back: the vehicle is disarmed" in text
     state = final_state(out)
     assert state.startswith("sim-vehicle final state: disarmed, on the ground"), state
