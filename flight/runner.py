@@ -45,7 +45,7 @@ from flight.offboard.config import FlightConfig, SafetyOptions
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
 from flight.offboard.sinks import FlightSink
-from flight.runlog import RunLog
+from flight.runlog import RunLog, read_samples
 from flight.trajectory.piecewise import Trajectory
 
 __all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
@@ -322,6 +322,7 @@ def fly(
         runlog.finish(result)
     finally:
         runlog.close()
+    result.samples = read_samples(run_dir / "samples.csv")
     summary = _write_results(run_dir, mission, trajectory, result)
     for sink in sinks:
         sink.finish(result)
@@ -379,8 +380,11 @@ def _fly_over(
         geofence_margin_m=options.geofence_margin_m,
         min_battery_pct=options.min_battery_pct,
     )
+    # The run log (a sink) keeps the rows on disk; the flight keeps none, so a long flight's
+    # memory stays flat. The samples are read back from the file once it has ended.
     flight = OffboardFlight(link, trajectory, _controller(mission), mission.vehicle, config,
-                            lockstep=options.lockstep, clock=clock, on_tick=on_tick, sinks=sinks, safety=safety)
+                            lockstep=options.lockstep, clock=clock, on_tick=on_tick, sinks=sinks, safety=safety,
+                            keep_samples=False)
     if on_flight is not None:
         on_flight(flight)
     try:

@@ -283,7 +283,9 @@ class ControlLoop(FlightState):
             cmd.thrust_n, thrust, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad,
             state.age_s, float(flags),
         )
-        self._rows.append(row)
+        if self._keep_samples:
+            self._rows.append(row)
+        self._recorded += 1
         for sink in self._sinks:
             sink.sample(row)
         if self._on_tick is not None:

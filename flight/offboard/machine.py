@@ -107,6 +107,12 @@ class OffboardFlight(PhaseSteps):
         current position error norm (the CLI's status line); must be cheap.
     sinks:
         Live consumers of every samples row and event (see :mod:`flight.offboard.sinks`).
+    safety:
+        How to treat the vehicle (autopilot family, pose source, fence, dry run).
+    keep_samples:
+        Keep every samples row in memory for :attr:`FlightResult.samples`; without it
+        the rows go only to the sinks (the runner's run log writes them to disk), so
+        memory stays flat however long the flight.
     """
 
     def run(self) -> FlightResult:
@@ -146,7 +152,7 @@ class OffboardFlight(PhaseSteps):
                     pose_arrived = self._absorb(events, now)
                     if pose_arrived or wall - last_tick_wall >= self._pose_period * 1.5:
                         self._tick(now, pose_arrived)
-                        if pose_arrived and self._rows:
+                        if pose_arrived and self._recorded:
                             self._result.latencies_s.append(time.monotonic() - wall)
                         last_tick_wall = wall
                     elif self.interrupt_requested and self.phase in BEFORE_ARMING:

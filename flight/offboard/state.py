@@ -80,8 +80,13 @@ class FlightState:
         on_tick: Callable[[Phase, float, float, float], None] | None = None,
         sinks: Sequence[FlightSink] = (),
         safety: SafetyOptions | None = None,
+        keep_samples: bool = True,
     ) -> None:
         self._link = link
+        # Without it the rows live only in the sinks (the run log on disk): memory stays flat
+        # however long the flight, and FlightResult.samples is left for the caller to fill.
+        self._keep_samples = keep_samples
+        self._recorded = 0
         self._trajectory = trajectory
         self._controller = controller
         self._vehicle = vehicle
