@@ -191,6 +191,28 @@ def test_that_a_lockstep_flight_records_every_row_on_the_flight_layout_and_its_r
                                            np.asarray(values, dtype=float), rtol=1e-6, atol=1e-7, err_msg=f"{entity} {name}")
 
 
+
+@pytest.mark.slow
+def test_that_a_run_without_its_summary_replays_up_to_its_last_whole_row(
+        tmp_path: Path, write_mission: Callable[[dict[str, Any], str], Path]) -> None:
+    # Fixture: a flown run made to look like one whose process was killed mid-write:
+    # no summary.json, and the last samples line cut short.
+    mission = write_mission(SHORT_WINDOW_MISSION, "rerun_window")
+    run_dir, replay = tmp_path / "run", tmp_path / "replay.rrd"
+    assert main(["fly", str(mission), "--speed", "max", "--run-dir", str(run_dir)]) == 0
+    (run_dir / "summary.json").unlink()
+    text = (run_dir / "samples.csv").read_text(encoding="utf-8")
+    whole = text.count("\n") - 1  # rows, without the header
+    (run_dir / "samples.csv").write_text(text[: text.rindex("\n", 0, len(text) - 1) + 20], encoding="utf-8")
+    # Test
+    status = main(["report", str(run_dir), "--rerun-save", str(replay)])
+    # Assert: the replay holds every whole row and the events of the run log.
+    assert status == 0
+    replayed = _entities(replay)
+    for entity in TEMPORAL:
+        assert replayed[entity]["rows"] == whole - 1, entity
+    assert replayed["/events"]["rows"] >= 10
+
 def test_that_flight_plan_records_the_world_path_waypoints_and_trajectory(tmp_path: Path,
                                                                            write_mission: Callable[[dict[str, Any], str], Path]) -> None:
     # Fixture
