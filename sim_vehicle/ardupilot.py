@@ -19,7 +19,16 @@ and 8, ArduCopter GCS_MAVLink_Copter.cpp and mode_guided.cpp):
 * after ``GUID_TIMEOUT`` without setpoints it levels at its current yaw,
   holds zero climb and *stays armed* (no failsafe);
 * LAND descends at ``LAND_SPEED`` and disarms on touchdown; GUIDED with
-  MAV_CMD_NAV_TAKEOFF climbs to param7 and holds.
+  MAV_CMD_NAV_TAKEOFF climbs to param7 and holds;
+* the GCS failsafe (ArduCopter events.cpp ``failsafe_gcs_check``): a HEARTBEAT
+  from system ``MAV_GCS_SYSID`` (Copter 4.7's name, as the SITL in
+  ``shared/firmware`` reports; ``SYSID_MYGCS`` before it; 255 by default) is GCS
+  contact.  With ``FS_GCS_ENABLE`` non-zero, once that GCS has been heard, and no
+  HEARTBEAT from it for ``FS_GCS_TIMEOUT`` (5 s), an armed vehicle on the ground
+  disarms and one in the air switches to LAND (which lands and disarms); disarmed,
+  only the STATUSTEXT.  5 names LAND; the other values name RTL, SmartRTL or Brake,
+  which the emulator does not fly: it lands, as ArduCopter does when it cannot
+  enter them.  A HEARTBEAT from the GCS again clears the failsafe (the mode stays).
 """
 
 from __future__ import annotations
@@ -43,6 +52,9 @@ _MODES = {STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GUIDED: "GUIDED", LOITER
           GUIDED_NOGPS: "GUIDED_NOGPS"}
 _FORCE_MAGIC = 21196
 _THRUST_AS_THRUST = 8
+# FS_GCS_ENABLE: the action its value names (ArduCopter's FS_GCS_ENABLED_*); 2 is the old "continue mission".
+_GCS_FAILSAFE_ACTIONS = {1: "RTL", 2: "RTL", 3: "SmartRTL or RTL", 4: "SmartRTL or Land", 5: "Land",
+                         6: "DO_LAND_START or RTL", 7: "Brake or Land"}
 
 
 class ArduCopterAutopilot(Px4Autopilot):
@@ -62,11 +74,23 @@ class ArduCopterAutopilot(Px4Autopilot):
             ("LAND_SPEED", 50.0, MAV_PARAM_TYPE_REAL32),
             ("DISARM_DELAY", 10, MAV_PARAM_TYPE_INT32),
             ("MOT_HOVER_LEARN", 2, MAV_PARAM_TYPE_INT32),
+            ("FS_GCS_ENABLE", 0, MAV_PARAM_TYPE_INT32),
+            ("FS_GCS_TIMEOUT", 5.0, MAV_PARAM_TYPE_REAL32),
+            ("MAV_GCS_SYSID", 255, MAV_PARAM_TYPE_INT32),
         ):
             self.params[name] = float(value)
             self.param_types[name] = kind
         self.mode = STABILIZE
         self._guided_fresh = False
+        self._gcs_seen_s: float | None = None  # the last HEARTBEAT from MAV_GCS_SYSID (None: never heard)
+        self._gcs_failsafe = False
+
+    def on_heartbeat(self, time_s: float, system_id: int) -> bool:
+        """A HEARTBEAT from ``system_id``; True if it is GCS contact (from ``MAV_GCS_SYSID``)."""
+        if system_id != int(self.params["MAV_GCS_SYSID"]):
+            return False
+        self._gcs_seen_s = time_s
+        return True
 
     # --------------------------------------------------------------- heartbeat
     @property
@@ -160,8 +184,39 @@ class ArduCopterAutopilot(Px4Autopilot):
     def _descending(self) -> bool:
         return self.mode == LAND
 
+    def _check_gcs(self, time_s: float, state: RigidBodyState) -> None:
+        """ArduCopter's ``failsafe_gcs_check``: the GCS failsafe's start and end."""
+        action = int(self.params["FS_GCS_ENABLE"])
+        if action == 0 or self._gcs_seen_s is None:
+            return
+        lost = time_s - self._gcs_seen_s > self.params["FS_GCS_TIMEOUT"]
+        if not lost:
+            if self._gcs_failsafe:
+                self._gcs_failsafe = False
+                self._say(6, "GCS Failsafe Cleared")
+                self._event(time_s, "GCS failsafe cleared")
+            return
+        if self._gcs_failsafe:
+            return
+        self._gcs_failsafe = True
+        if not self.armed:
+            self._say(4, "GCS Failsafe")
+            return
+        if state.on_ground:
+            self._say(4, "GCS Failsafe - Disarming")
+            self._disarm(time_s, "failsafe: GCS lost on the ground, disarmed")
+            return
+        named = _GCS_FAILSAFE_ACTIONS.get(action, "RTL")
+        self._say(4, "GCS Failsafe")
+        self.failsafe = True  # MAV_STATE_CRITICAL until disarmed
+        if self.mode != LAND:
+            self.set_mode_number(time_s, LAND)
+        self._event(time_s, f"failsafe: GCS lost for FS_GCS_TIMEOUT ({self.params['FS_GCS_TIMEOUT']:g} s), "
+                            f"FS_GCS_ENABLE {action} ({named}): landing")
+
     def control(self, time_s: float, state: RigidBodyState) -> AttitudeSetpoint | None:
         """What the attitude loop holds now; ``None`` means motors off."""
+        self._check_gcs(time_s, state)
         self._update_landed(time_s, state)
         if self.armed and self.mode == LAND and state.on_ground and self._has_flown:
             self._disarm(time_s, "disarmed: landed in LAND")

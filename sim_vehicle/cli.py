@@ -140,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="stop after this much simulated time (default: run until stopped)")
     parser.add_argument("--autopilot", default="px4", choices=["px4", "ardupilot"],
                         help="autopilot flavour: PX4 (OFFBOARD, normalized thrust) or ArduCopter (GUIDED_NOGPS, "
-                             "climb-rate thrust unless GUID_OPTIONS bit 3, GUID_TIMEOUT, streams only when asked)")
+                             "climb-rate thrust unless GUID_OPTIONS bit 3, GUID_TIMEOUT, the GCS failsafe "
+                             "FS_GCS_ENABLE, streams only when asked)")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing: sign everything, reject and count unsigned or wrongly signed packets "
                              "(32 raw bytes, 64 hex digits or a passphrase)")

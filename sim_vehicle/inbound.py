@@ -11,7 +11,8 @@ REQUEST_DATA_STREAM change the telemetry rates of the link they arrive on
 (ArduPilot refuses ODOMETRY); MAV_CMD_REQUEST_MESSAGE answers
 AUTOPILOT_VERSION (and 520 too); the parameter protocol (PARAM_REQUEST_READ/
 LIST, PARAM_SET) serves the autopilot's parameters; SET_MODE (11) works like
-DO_SET_MODE; a TIMESYNC request is answered as PX4 does.  SET_ATTITUDE_TARGET
+DO_SET_MODE; a TIMESYNC request is answered as PX4 does; on ArduPilot, a
+HEARTBEAT from ``MAV_GCS_SYSID`` is GCS contact for its GCS failsafe.  SET_ATTITUDE_TARGET
 (the offboard stream) is taken from one source only, the first that sends
 one; others' setpoints are counted (``ignored_setpoints``) and dropped.
 
@@ -106,6 +107,7 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "GUID_OPTIONS": (0.0, 65535.0), "GUID_TIMEOUT": (0.1, 5.0), "MOT_THST_HOVER": (0.1, 0.8),
     "WPNAV_SPEED_UP": (10.0, 1000.0), "WPNAV_SPEED_DN": (10.0, 500.0), "LAND_SPEED": (30.0, 200.0),
     "DISARM_DELAY": (0.0, 127.0), "MOT_HOVER_LEARN": (0.0, 2.0),
+    "FS_GCS_ENABLE": (0.0, 7.0), "FS_GCS_TIMEOUT": (2.0, 120.0), "MAV_GCS_SYSID": (1.0, 255.0),
 }
 """The values PARAM_SET may store, per parameter, inclusive: outside them (or NaN, or infinite) the
 vehicle would fly unsafely or not at all, so the set is refused.  A parameter not listed must be finite."""
@@ -178,11 +180,12 @@ class Inbound:
         handlers = self._handlers
         now = self._sim.time_s
         replied = False
-        for msg_id, _, _, values in packets:
+        for msg_id, system, _, values in packets:
             stats.packets_received += 1
             handler = handlers.get(msg_id)
             if handler is None:
-                stats.unhandled_packets += 1
+                if msg_id != 0 or not self._heartbeat(system, now):
+                    stats.unhandled_packets += 1
             elif handler(values, now):
                 replied = True
         if self._sim.autopilot.statustexts:
@@ -306,6 +309,11 @@ class Inbound:
         for name in _DATA_STREAMS.get(v[_RDS_STREAM], ()):
             self._set_rate(name, float(rate))
         return False
+
+    def _heartbeat(self, system: int, now: float) -> bool:
+        # ArduCopter's GCS failsafe watches the HEARTBEAT of its GCS system id (any link, any component).
+        ap = self._sim.autopilot
+        return isinstance(ap, ArduCopterAutopilot) and ap.on_heartbeat(now, system)
 
     def _vision(self, v: Values | None, now: float) -> bool:
         # VISION_POSITION_ESTIMATE, ODOMETRY into the estimator: counted.
