@@ -6,7 +6,9 @@ GCS link (``--gcs-to``) that a plain pymavlink reader watches; ``flight fly --co
 seed's hover against it and is killed with SIGKILL in TRACK, half-way up the climb.  Then:
 
 * the emulator's setpoint-loss failsafe (PX4's ``COM_OF_LOSS_T``) levels, descends, lands and
-  disarms: its GCS link says disarmed and on the ground within a bound;
+  disarms: its GCS link says disarmed and on the ground within a bound; its ArduPilot flavour,
+  whose ``GUID_TIMEOUT`` only levels and holds, lands on the GCS failsafe the stack's SETUP pointed
+  at it (``FS_GCS_ENABLE`` 5, ``MAV_GCS_SYSID`` 1) ``FS_GCS_TIMEOUT`` (5 s) after the last HEARTBEAT;
 * ``flight report`` rebuilds the summary from ``samples.csv`` and ``events.jsonl``, marks the run
   INCOMPLETE, and its last tick is within a second of the kill;
 * a power cut (kill -9 of both processes) loses at most the last second of the samples.
@@ -43,6 +45,7 @@ HOVER = ROOT / "missions" / "hover.yaml"
 _T, _PHASE, _Z = SAMPLE_COLUMNS.index("t_s"), SAMPLE_COLUMNS.index("phase"), SAMPLE_COLUMNS.index("z_m")
 _ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 _ON_GROUND = 1  # MAV_LANDED_STATE_ON_GROUND
+_ARDUCOPTER_LAND = 9  # ArduCopter's custom_mode of LAND
 _KILL_HEIGHT_M = 1.0  # in TRACK, half-way up the hover's climb to 1.9 m
 _POLL_S = 0.02
 _SEEN_LATE_S = 0.1
@@ -72,11 +75,11 @@ class Emulator:
 
 
 @contextlib.contextmanager
-def emulator() -> Iterator[Emulator]:
-    """``sim-vehicle --listen 127.0.0.1:0 --gcs-to`` a reader's port, in real time; always stopped."""
+def emulator(*args: str) -> Iterator[Emulator]:
+    """``sim-vehicle --listen 127.0.0.1:0 --gcs-to`` a reader's port (and ``args``), in real time; always stopped."""
     gcs = Forwarded(system_id=1)
     proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--listen", "127.0.0.1:0",
-                             "--gcs-to", f"127.0.0.1:{gcs.port}"],
+                             "--gcs-to", f"127.0.0.1:{gcs.port}", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], 60.0)
@@ -167,10 +170,13 @@ def _report(run_dir: Path, *options: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 
-def test_that_a_killed_offboard_process_leaves_the_emulator_landing_and_a_readable_run(tmp_path: Path) -> None:
+@pytest.mark.parametrize("flavour, failsafe", [("px4", "failsafe: offboard setpoints lost"),
+                                               ("ardupilot", "failsafe: GCS lost for FS_GCS_TIMEOUT")])
+def test_that_a_killed_offboard_process_leaves_the_emulator_landing_and_a_readable_run(tmp_path: Path, flavour: str,
+                                                                                        failsafe: str) -> None:
     # Fixture
     run_dir = tmp_path / "run"
-    with emulator() as em:
+    with emulator("--autopilot", flavour) as em:
         with offboard(em.address, run_dir, tmp_path / "flight.log") as proc:
             seen = wait_for_track(run_dir / "samples.csv", proc, tmp_path / "flight.log")
             # Test
@@ -184,13 +190,17 @@ def test_that_a_killed_offboard_process_leaves_the_emulator_landing_and_a_readab
             after = em.gcs.states[since_kill:]
             disarmed = any(kind == "HEARTBEAT" and not msg.base_mode & _ARMED for kind, msg in after)
             landed = any(kind == "EXTENDED_SYS_STATE" and msg.landed_state == _ON_GROUND for kind, msg in after)
+            # ArduPilot's GCS link streams only HEARTBEAT unasked; its LAND disarms on touchdown only.
+            landed = landed or (flavour == "ardupilot" and any(
+                kind == "HEARTBEAT" and not msg.base_mode & _ARMED and msg.custom_mode == _ARDUCOPTER_LAND
+                for kind, msg in after))
             time.sleep(0.1)
         lines = em.stop()
     assert landed and disarmed, f"within 30 s of the kill: landed {landed}, disarmed {disarmed}\n" + "\n".join(lines[-20:])
     final = next(line for line in lines if line.startswith("sim-vehicle final state"))
     assert final.startswith("sim-vehicle final state: disarmed, on the ground"), final
     assert float(final.split("max z=")[1].split()[0].rstrip("m")) >= _KILL_HEIGHT_M  # it was in the air
-    assert any("failsafe: offboard setpoints lost" in line for line in lines)
+    assert any(failsafe in line for line in lines)
     assert not (run_dir / "summary.json").exists()
     # The run directory reports, marked incomplete.
     table = _report(run_dir)
