@@ -27,9 +27,11 @@ from flight.files import load_vehicle
 from flight.frames import quaternion_from_euler
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.attitude import AttitudeGains
-from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState, compile_kernels
+from sim_vehicle.dynamics import Quadrotor
 from sim_vehicle.mocap import MocapConfig, MocapModel
 from sim_vehicle.motors import ROTOR_POSITION_SIGNS, ROTOR_YAW_SIGNS
+from sim_vehicle.physics_kernel import compile_kernels
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 
 def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -217,7 +219,7 @@ def _time_loop(
 
 def _first_call_cost(cache_dir: str) -> float:
     code = (
-        "import time; from sim_vehicle.dynamics import compile_kernels; "
+        "import time; from sim_vehicle.physics_kernel import compile_kernels; "
         "t = time.perf_counter(); compile_kernels(); print(time.perf_counter() - t)"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)

@@ -43,7 +43,7 @@ from sim_vehicle.autopilot import (
     MAV_RESULT,
     Px4Autopilot,
 )
-from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 __all__ = ["GUIDED", "GUIDED_NOGPS", "LAND", "STABILIZE", "ArduCopterAutopilot"]
 

@@ -16,9 +16,9 @@ from flight.files import bundled_vehicle_names, check_number_options, load_vehic
 from flight.mavlink.signing import load_signing_key
 from flight.mavlink.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from sim_vehicle.autopilot import AutopilotConfig
-from sim_vehicle.dynamics import compile_kernels
 from sim_vehicle.faults import add_link_options, link_config_from_args
 from sim_vehicle.mocap import MocapConfig
+from sim_vehicle.physics_kernel import compile_kernels
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
 from sim_vehicle.vehicle_faults import VehicleFaults
 

@@ -15,10 +15,11 @@ import numpy as np
 from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
-from sim_vehicle.dynamics import Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
+from sim_vehicle.vehicle_state import RigidBodyState
 
 __all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorStats", "VehicleSim"]
 

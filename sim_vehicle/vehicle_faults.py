@@ -18,7 +18,8 @@ import math
 from dataclasses import dataclass
 
 from flight.frames import Vector3
-from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 __all__ = ["FaultSchedule", "VehicleFaultCounts", "VehicleFaults"]
 

@@ -27,7 +27,8 @@ from flight.mission import load_mission
 from flight.runner import RunOptions, fly
 from sim_vehicle.ardupilot import GUIDED, GUIDED_NOGPS, LAND, STABILIZE, ArduCopterAutopilot
 from sim_vehicle.autopilot import MAV_RESULT, AutopilotConfig
-from sim_vehicle.dynamics import Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
+from sim_vehicle.vehicle_state import RigidBodyState
 
 LEVEL = quaternion_from_euler(0.0, 0.0, 0.0)
 TICK_S = 0.01
