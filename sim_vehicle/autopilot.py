@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 from flight.frames import Quaternion, euler_from_quaternion, quaternion_from_euler
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
-from sim_vehicle.dynamics import AttitudeSetpoint, RigidBodyState
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 __all__ = ["MAV_PARAM_TYPE_INT32", "MAV_PARAM_TYPE_REAL32", "MAV_RESULT", "AutopilotConfig", "Px4Autopilot"]
 

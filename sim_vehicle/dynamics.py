@@ -4,8 +4,7 @@
 wind, a weak motor, a payload, a gust) and steps the compiled kernel
 (:mod:`sim_vehicle.physics_kernel`, where the physics step itself is described: attitude
 loop, mixer, rotor lag, RK4, ground contact).  The state and setpoint types live in
-:mod:`sim_vehicle.vehicle_state` and are re-exported here with :func:`compile_kernels`,
-this module being the emulator's physics as its users see it.
+:mod:`sim_vehicle.vehicle_state`.
 
 Frames and units: world ENU (z up), body FLU, SI units, quaternions ``(w, x, y, z)``
 rotating body vectors into the world.
@@ -21,20 +20,13 @@ from flight.vehicle import VehicleProfile
 from sim_vehicle.attitude import AttitudeGains
 from sim_vehicle.physics_kernel import (
     STATE_SIZE,
-    compile_kernels,
     integrate,
     kernel_params,
     set_load,
 )
 from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
-__all__ = [
-    "MIN_PHYSICS_RATE_HZ",
-    "AttitudeSetpoint",
-    "Quadrotor",
-    "RigidBodyState",
-    "compile_kernels",
-]
+__all__ = ["MIN_PHYSICS_RATE_HZ", "Quadrotor"]
 
 MIN_PHYSICS_RATE_HZ = 500.0
 """Slowest physics rate accepted, Hz (the floor the attitude loop is tuned for)."""

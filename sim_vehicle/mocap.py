@@ -33,7 +33,7 @@ import numpy as np
 from flight.frames import Quaternion, Vector3
 
 if TYPE_CHECKING:
-    from sim_vehicle.dynamics import RigidBodyState
+    from sim_vehicle.vehicle_state import RigidBodyState
 
 __all__ = ["MAX_RATE_HZ", "MIN_RATE_HZ", "MocapConfig", "MocapFaultCounts", "MocapModel", "PoseSample"]
 

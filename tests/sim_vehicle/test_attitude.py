@@ -11,7 +11,8 @@ from flight.files import load_vehicle
 from flight.frames import euler_from_quaternion, quaternion_from_euler, rotate_vector
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.attitude import AttitudeGains, axis_gains, rate_setpoint
-from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 G = GRAVITY_M_S2
 

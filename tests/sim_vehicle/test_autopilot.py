@@ -15,7 +15,8 @@ from flight.files import load_vehicle
 from flight.frames import euler_from_quaternion, quaternion_from_euler
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
-from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 SET_MODE, ARM_DISARM = 176, 400
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED = 0, 1, 2, 3

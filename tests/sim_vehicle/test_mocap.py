@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from flight.frames import quaternion_conjugate, quaternion_from_euler, quaternion_multiply
-from sim_vehicle.dynamics import RigidBodyState
 from sim_vehicle.mocap import MocapConfig, MocapModel, PoseSample
+from sim_vehicle.vehicle_state import RigidBodyState
 
 TRUE_POSITION = (1.0, -2.0, 1.5)
 TRUE_ATTITUDE = quaternion_from_euler(0.1, -0.2, 0.8)

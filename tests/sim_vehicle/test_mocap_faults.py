@@ -13,8 +13,8 @@ import struct
 import numpy as np
 import pytest
 
-from sim_vehicle.dynamics import RigidBodyState
 from sim_vehicle.mocap import MocapConfig, MocapModel, PoseSample
+from sim_vehicle.vehicle_state import RigidBodyState
 
 ATTITUDE = (0.9, 0.1, -0.2, 0.3873)
 # The samples of the reference run below, by the model as it was before faults were added.

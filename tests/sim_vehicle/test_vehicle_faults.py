@@ -21,8 +21,9 @@ from flight.mission import load_mission
 from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runner import RunOptions, fly
 from flight.vehicle import GRAVITY_M_S2
-from sim_vehicle.dynamics import AttitudeSetpoint, Quadrotor, RigidBodyState
+from sim_vehicle.dynamics import Quadrotor
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 NANO = load_vehicle("nano")
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
