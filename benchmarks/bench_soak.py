@@ -4,7 +4,8 @@ Run:  python benchmarks/bench_soak.py [--minutes M]   (30 simulated minutes: a f
 
 One flight: the seed's hover held for ``M`` minutes, against the bundled
 emulator with 10 % independent packet loss both ways, 5 ms +/- 5 ms of delay,
-random mocap dropouts (0.2 % of frames start one, mean 0.1 s) and a 200 ms
+random mocap dropouts (0.2 % of frames start one, mean 0.05 s: longer ones, past the 0.5 s pose
+timeout, end the flight in its failsafe, as they should) and a 200 ms
 dropout every minute.  Every simulated second the benchmark notes the tracking
 error, the wall time and the resident memory of both processes (this one, and
 the emulator it started).  It prints them per window of 5 simulated minutes,
@@ -71,7 +72,7 @@ def main() -> int:
         dropouts += ["--dropout", f"{60.0 * k:g}:0.2"]
     faults = tuple(args.faults.split()) if args.faults is not None else (
         "--link-loss", "0.1", "--link-delay", "0.005", "--link-jitter", "0.005",
-        "--dropout-probability", "0.002", "--dropout-mean", "0.1", *dropouts)
+        "--dropout-probability", "0.002", "--dropout-mean", "0.05", *dropouts)
     span = args.window * 60.0
     # Per window (held ticks only): [error sum, ticks, max error, first tick's wall and sim time,
     # last tick's wall and sim time, memory here and in the emulator at its last second mark].
