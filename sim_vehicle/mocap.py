@@ -296,17 +296,7 @@ class MocapModel:
         if self._faults:
             self._capture_faulty(capture_time_s, frame, state)
             return
-        i = self._noise_at
-        if i + 6 > len(self._noise):
-            self._noise = self._rng.standard_normal(_NOISE_BLOCK).tolist()
-            i = 0
-        n = self._noise
-        self._noise_at = i + 6
-        sp = cfg.position_noise_m
-        sa = cfg.attitude_noise_rad
-        x, y, z = state.position_m
-        position = (x + sp * n[i], y + sp * n[i + 1], z + sp * n[i + 2])
-        attitude = _perturb(state.attitude, sa * n[i + 3], sa * n[i + 4], sa * n[i + 5])
+        position, attitude = self._noisy(state)
         self._queue.append((cfg.latency_s, PoseSample(capture_time_s, position, attitude, frame)))
 
     def _noisy(self, state: RigidBodyState) -> tuple[Vector3, Quaternion]:

@@ -21,6 +21,7 @@ from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flight.mavlink.wire import pack_frame
+from sim_vehicle.messages import wire_index
 
 __all__ = [
     "ALL_IDS",
@@ -34,7 +35,6 @@ __all__ = [
     "pack",
     "unknown_frames",
     "values_of",
-    "wire_index",
     "with_fields",
 ]
 
@@ -78,16 +78,6 @@ def values_of(draw: st.DrawFn, msg_id: int, version: int = 2) -> tuple[Any, ...]
             values.extend(draw(_field(code)) for _ in range(count))
     return tuple(values)
 
-
-def wire_index(msg_id: int, field: str) -> int:
-    """Position of ``field`` of message ``msg_id`` in its wire-order values (an array: its first element)."""
-    cls = mavlink2.mavlink_map[msg_id]
-    position = 0
-    for name, length in zip(cls.ordered_fieldnames, cls.lengths, strict=True):
-        if name == field:
-            return position
-        position += length
-    raise KeyError(f"{cls.msgname} has no field {field!r}")
 
 
 def with_fields(msg_id: int, values: tuple[Any, ...], **fields: Any) -> tuple[Any, ...]:

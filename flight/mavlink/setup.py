@@ -209,16 +209,7 @@ class SetupSequence:
         if value == want:
             self._event(f"setup: GUID_OPTIONS = {value}: thrust means {meaning}")
             return None
-
-        def verified(echo: Answer) -> str | None:
-            if isinstance(echo, ParamValue) and int(echo.value) == want:
-                self._event(f"setup: GUID_OPTIONS set to {want} and verified: thrust means {meaning}")
-                return None
-            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
-            return f"setting GUID_OPTIONS to {want} failed ({got}); thrust would not mean {meaning}"
-
-        self._steps.appendleft(_Step(f"set GUID_OPTIONS {want}", verified, param="GUID_OPTIONS",
-                                     set_value=float(want), param_type=_MAV_PARAM_TYPE_INT32))
+        self._set_int_param("GUID_OPTIONS", want, f"thrust means {meaning}", f"thrust would not mean {meaning}")
         return None
 
     def _fs_gcs_done(self, answer: Answer) -> str | None:
@@ -234,16 +225,8 @@ class SetupSequence:
                         "while that ground station stays, GUID_TIMEOUT only levels and holds")
             return None
         self._steps.appendleft(_Step("read MAV_GCS_SYSID", self._gcs_sysid_done("MAV_GCS_SYSID"), param="MAV_GCS_SYSID"))
-
-        def verified(echo: Answer) -> str | None:
-            if isinstance(echo, ParamValue) and int(echo.value) == _FS_GCS_LAND:
-                self._event(f"setup: FS_GCS_ENABLE set to {_FS_GCS_LAND} and verified: the vehicle lands if this process dies")
-                return None
-            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
-            return f"setting FS_GCS_ENABLE to {_FS_GCS_LAND} failed ({got}); the vehicle would hover on if this process died"
-
-        self._steps.appendleft(_Step(f"set FS_GCS_ENABLE {_FS_GCS_LAND}", verified, param="FS_GCS_ENABLE",
-                                     set_value=float(_FS_GCS_LAND), param_type=_MAV_PARAM_TYPE_INT32))
+        self._set_int_param("FS_GCS_ENABLE", _FS_GCS_LAND, "the vehicle lands if this process dies",
+                            "the vehicle would hover on if this process died")
         return None
 
     def _gcs_sysid_done(self, name: str) -> Callable[[Answer], str | None]:
@@ -261,19 +244,28 @@ class SetupSequence:
             if int(answer.value) == own:
                 self._event(f"setup: {name} = {own}: the GCS failsafe watches this process's HEARTBEAT")
                 return None
-
-            def verified(echo: Answer) -> str | None:
-                if isinstance(echo, ParamValue) and int(echo.value) == own:
-                    self._event(f"setup: {name} set to {own} (was {int(answer.value)}) and verified: "
-                                "the GCS failsafe watches this process's HEARTBEAT")
-                    return None
-                got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
-                return f"setting {name} to {own} failed ({got}); the GCS failsafe would not see this process die"
-
-            self._steps.appendleft(_Step(f"set {name} {own}", verified, param=name, set_value=float(own),
-                                         param_type=_MAV_PARAM_TYPE_INT32))
+            self._set_int_param(name, own, "the GCS failsafe watches this process's HEARTBEAT",
+                                "the GCS failsafe would not see this process die", was=int(answer.value))
             return None
         return done
+
+    def _set_int_param(self, name: str, want: int, done: str, failed: str, *, was: int | None = None) -> None:
+        """Set integer parameter ``name`` to ``want`` next, and check the autopilot's echo.
+
+        The echo holding ``want`` is the event ``setup: NAME set to WANT [(was N)] and verified: DONE``;
+        anything else (or no answer) ends the setup with ``setting NAME to WANT failed (...); FAILED``.
+        """
+        before = "" if was is None else f" (was {was})"
+
+        def verified(echo: Answer) -> str | None:
+            if isinstance(echo, ParamValue) and int(echo.value) == want:
+                self._event(f"setup: {name} set to {want}{before} and verified: {done}")
+                return None
+            got = f"it holds {int(echo.value)}" if isinstance(echo, ParamValue) else "no answer"
+            return f"setting {name} to {want} failed ({got}); {failed}"
+
+        self._steps.appendleft(_Step(f"set {name} {want}", verified, param=name, set_value=float(want),
+                                     param_type=_MAV_PARAM_TYPE_INT32))
 
     def _speed_done(self, name: str) -> Callable[[Answer], str | None]:
         def done(answer: Answer) -> str | None:

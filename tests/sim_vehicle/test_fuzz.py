@@ -29,6 +29,7 @@ from flight.errors import LinkTimeout
 from flight.files import load_vehicle
 from flight.mavlink.transport import UdpTransport
 from sim_vehicle.inbound import PARAM_RANGES
+from sim_vehicle.messages import wire_index
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.server import EmulatorConfig, EmulatorServer
 from tests.mavlink_fuzz import (
@@ -40,7 +41,6 @@ from tests.mavlink_fuzz import (
     pack,
     unknown_frames,
     values_of,
-    wire_index,
     with_fields,
 )
 
