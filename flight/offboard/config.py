@@ -47,7 +47,7 @@ class FlightConfig:
     status_rate_hz: float = 2.0
     land_timeout_s: float = 10.0
     setup_timeout_s: float = 30.0
-    max_floor_offset_m: float = 1.0
+    max_floor_offset_m: float = 2.0
     preflight_window_s: float = 0.5
     settled_window_s: float = 1.0
     settled_spread_m: float = 0.03
