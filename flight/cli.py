@@ -32,6 +32,7 @@ from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import Phase
 from flight.runlog import read_summary
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
+from flight.sweep.command import add_sweep_parser, sweep_main
 from flight.vehicle import VehicleProfile
 
 __all__ = ["build_parser", "main"]
@@ -111,6 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     report_p.add_argument("--json", action="store_true", help="print the numbers as JSON")
     for p in (fly_p, plan_p, report_p):
         _add_rerun_options(p)
+    add_sweep_parser(sub, _DefaultsFormatter)
     return parser
 
 
@@ -154,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, format="%(name)s: %(message)s")
     try:
         check_number_options(_subparser(parser, args.command), args)
-        if args.rerun_save is not None:
+        if getattr(args, "rerun_save", None) is not None:
             _output_path("--rerun-save", args.rerun_save, folder=False)
         if args.command == "fly":
             return _fly(args)
@@ -162,6 +164,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _report(args)
         if args.command == "plan":
             return _plan(args)
+        if args.command == "sweep":
+            return sweep_main(args)
     except ConfigError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
         return 2
