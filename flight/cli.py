@@ -33,6 +33,7 @@ from flight.offboard.result import Phase
 from flight.runlog import read_summary
 from flight.runner import RunOptions, connect_error_message, fly, new_run_dir
 from flight.sweep.command import add_sweep_parser, sweep_main
+from flight.sweep.tune_command import add_tune_parser, tune_main
 from flight.vehicle import VehicleProfile
 
 __all__ = ["build_parser", "main"]
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     for p in (fly_p, plan_p, report_p):
         _add_rerun_options(p)
     add_sweep_parser(sub, _DefaultsFormatter)
+    add_tune_parser(sub, _DefaultsFormatter)
     return parser
 
 
@@ -166,6 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _plan(args)
         if args.command == "sweep":
             return sweep_main(args)
+        if args.command == "tune":
+            return tune_main(args)
     except ConfigError as exc:
         print(f"flight: error: {exc}", file=sys.stderr)
         return 2
