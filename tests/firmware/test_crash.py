@@ -1,8 +1,13 @@
-"""``kill -9`` of the offboard process in TRACK on real firmware: the autopilot's own failsafe lands
-and disarms the vehicle, and the run directory reports, marked INCOMPLETE.
+"""``kill -9`` of the offboard process in TRACK on real firmware, flying through ``sim-fault-proxy`` at
+10 % loss: the flight gets through every phase up to TRACK over the lossy link, the autopilot's own
+failsafe lands and disarms the vehicle after the kill, and the run directory reports, marked
+INCOMPLETE.
 
 The flight is the harness's hover with the estimate as pose (tests/firmware/test_flights.py),
-started as a process of its own and killed with SIGKILL half-way up the climb.  A second MAVLink
+started as a process of its own and killed with SIGKILL half-way up the climb.  The proxy sits
+where the stack would connect: for PX4 it listens on the port PX4's offboard link sends to
+(``--to udpin:127.0.0.1:14540+N``) and the stack connects to the proxy over UDP; for ArduCopter it
+connects to SITL's TCP server and the stack connects to the proxy over TCP.  A second MAVLink
 link watches the firmware: PX4 SITL's GCS link (UDP 18570+N, which sends to whoever talks to it
 first) and ArduCopter SITL's SERIAL1 (TCP 5762+10N, open once SERIAL0 has a client), under a
 system id that is no ground station's (254), so that it cannot stand in for the dead stack.
@@ -21,6 +26,9 @@ import contextlib
 import json
 import math
 import os
+import select
+import signal
+import socket
 import subprocess
 import sys
 import time
@@ -61,11 +69,51 @@ def _watch_address(running: RunningFirmware) -> str:
     return f"tcp:127.0.0.1:{5762 + 10 * running.instance}"
 
 
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
 @contextlib.contextmanager
-def offboard(running: RunningFirmware, run_dir: Path, log: Path) -> Iterator[subprocess.Popen[bytes]]:
+def fault_proxy(running: RunningFirmware, out: list[str]) -> Iterator[str]:
+    """``sim-fault-proxy`` at 10 % loss both ways in front of the firmware; yields the address to connect
+    to; its output (counters) goes to ``out`` once it has stopped."""
+    scheme, _, rest = running.connect.partition(":")
+    if running.firmware.name == "px4":
+        port = _free_port(socket.SOCK_DGRAM)
+        listen, to, connect = f"udpin:127.0.0.1:{port}", f"udpin:{rest}", f"udpout:127.0.0.1:{port}"
+    else:
+        assert scheme == "tcp", running.connect
+        port = _free_port(socket.SOCK_STREAM)
+        listen, to, connect = f"tcpin:127.0.0.1:{port}", running.connect, f"tcp:127.0.0.1:{port}"
+    proxy = subprocess.Popen(
+        [sys.executable, "-m", "sim_vehicle.fault_proxy", "--listen", listen, "--to", to, "--link-loss", "0.1",
+         "--seed", "1", "--wait", "60"],
+        cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proxy.stdout is not None
+        ready, _, _ = select.select([proxy.stdout], [], [], 30.0)
+        banner = proxy.stdout.readline() if ready else ""
+        assert "listening on" in banner, banner
+        yield connect
+    finally:
+        if proxy.poll() is None:
+            proxy.send_signal(signal.SIGTERM)
+        try:
+            text, _ = proxy.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proxy.kill()
+            text, _ = proxy.communicate()
+        out.append(text)
+
+
+@contextlib.contextmanager
+def offboard(running: RunningFirmware, connect: str, run_dir: Path, log: Path) -> Iterator[subprocess.Popen[bytes]]:
     """The harness's ``flight fly`` (tests/firmware/firmware.py) as a process to kill; killed if still running."""
     fw = running.firmware
-    args = [sys.executable, "-m", "flight", "fly", str(MISSION), "--connect", running.connect, "--autopilot", fw.name,
+    args = [sys.executable, "-m", "flight", "fly", str(MISSION), "--connect", connect, "--autopilot", fw.name,
             "--speed", f"{running.speed:g}", "--vehicle", fw.vehicle, "--run-dir", str(run_dir),
             "--pose-source", "autopilot"]
     env = dict(os.environ)
@@ -137,15 +185,16 @@ def _last_rows(path: Path) -> list[list[float]]:
     return [[float(v) for v in line.split(",")] for line in tail.split("\n")[1:-1] if not line.startswith("t_s")]
 
 
-def test_that_the_firmware_lands_and_disarms_after_the_offboard_process_is_killed(
+def test_that_the_firmware_lands_and_disarms_after_the_offboard_process_flying_through_loss_is_killed(
     firmware: Firmware, start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:
-    # Fixture: a fresh firmware, the hover flying on it, a watcher on its second link.
+    # Fixture: a fresh firmware, the hover flying on it through the fault proxy, a watcher on its second link.
     running = start_firmware_instance(firmware, extra_args=ESTIMATE_ARGS.get(firmware.name, ()))
     run_dir, log = tmp_path / "run", tmp_path / "flight.log"
     watch: Watch | None = None
+    proxy_out: list[str] = []
     try:
-        with offboard(running, run_dir, log) as proc:
+        with fault_proxy(running, proxy_out) as connect, offboard(running, connect, run_dir, log) as proc:
             deadline = time.monotonic() + 15.0 + 2.0 * (READY_S[firmware.name] + 10.0) / running.speed
             killed = False
             while time.monotonic() < deadline:
@@ -178,6 +227,11 @@ def test_that_the_firmware_lands_and_disarms_after_the_offboard_process_is_kille
     finally:
         if watch is not None:
             watch.close()
+    # The proxy lost packets both ways on the way up to TRACK.
+    stopped = [line for line in "".join(proxy_out).splitlines() if line.startswith("sim-fault-proxy stopped")]
+    assert stopped, "".join(proxy_out)[-1500:]
+    up, _, down = stopped[-1].partition("; down ")
+    assert " dropped 0," not in up and " dropped 0," not in down, stopped[-1]
     assert watch.armed is False and watch.landed_state == _ON_GROUND, (
         f"{firmware.name}: {bound_wall_s:g} s (wall) after the kill: armed {watch.armed}, landed state "
         f"{watch.landed_state}, highest {watch.max_height_m:.2f} m\n{running.log_tail(30)}")
