@@ -2,10 +2,12 @@
 
 The driver owns the study: its storage is a journal file in the output folder
 (``study.journal``), which is what makes a study resumable and lets the
-executor's workers stay stateless (they only fly :class:`FlightJob` s).  The
-driver asks Optuna for a trial when the executor wants its next flight, so
-several trials are in flight at once and no worker waits for a whole trial to
-finish; a trial is told when the last of its (mission x seed) flights is in.
+executor's workers stay stateless (they only fly :class:`FlightJob` s).  Trials
+run in waves: each wave asks enough trials to give every worker a flight (one
+trial of 30 flights keeps 2 workers busy; with one flight a trial, a wave is
+``workers`` trials at once), flies their (mission x seed) flights through the
+executor, and tells each trial when its last flight is in; the next wave is
+asked once all are told, so the study does not depend on which flight ends first.
 
 Objective: the mean of ``pos_avg_m`` (the mean of the three Table I averages)
 over the trial's flights, in metres.  A trial with any failsafe, timeout,
@@ -170,40 +172,47 @@ def run_tune(spec: TuneSpec, out_dir: Path, study: optuna.Study, executor: Execu
     pending: dict[int, _Pending] = {}
     start_done = len(finished_trials(study))
     to_ask = max(trials - start_done, 0)
+    per_trial = len(spec.missions) * len(spec.seeds)
+    wave_size = max(1, -(-executor.workers // per_trial))  # enough trials to give every worker a flight
     runs = out_dir / "runs"
     started = time.perf_counter()
     told = 0
 
-    def jobs() -> Iterator[FlightJob]:
-        for _ in range(to_ask):
-            trial = study.ask()
-            values: dict[str, float] = {}
-            for p in spec.params:
-                values[p.name] = (float(trial.suggest_int(p.name, int(p.low), int(p.high), log=p.log)) if p.integer
-                                  else trial.suggest_float(p.name, p.low, p.high, log=p.log))
-            overrides = spec.overrides(values)
-            pending[trial.number] = _Pending(trial, len(spec.missions) * len(spec.seeds))
-            for mission, doc in zip(spec.missions, spec.documents):
-                for seed in spec.seeds:
-                    key = f"t{trial.number:04d}-{mission.stem}-s{seed}"
-                    yield FlightJob(key=key, mission=_flight_doc(doc, overrides, seed, mission), source=str(mission),
-                                    run_dir=str(runs / f"t{trial.number:04d}" / f"{mission.stem}-s{seed}"),
-                                    wall_limit_s=spec.flight_wall_s, params={"trial": trial.number, **values})
+    def ask() -> Iterator[FlightJob]:
+        trial = study.ask()
+        values: dict[str, float] = {}
+        for p in spec.params:
+            values[p.name] = (float(trial.suggest_int(p.name, int(p.low), int(p.high), log=p.log)) if p.integer
+                              else trial.suggest_float(p.name, p.low, p.high, log=p.log))
+        overrides = spec.overrides(values)
+        pending[trial.number] = _Pending(trial, per_trial)
+        for mission, doc in zip(spec.missions, spec.documents):
+            for seed in spec.seeds:
+                key = f"t{trial.number:04d}-{mission.stem}-s{seed}"
+                yield FlightJob(key=key, mission=_flight_doc(doc, overrides, seed, mission), source=str(mission),
+                                run_dir=str(runs / f"t{trial.number:04d}" / f"{mission.stem}-s{seed}"),
+                                wall_limit_s=spec.flight_wall_s, params={"trial": trial.number, **values})
 
     try:
-        for row in executor.run(jobs()):
-            number = int(row["param.trial"])
-            entry = pending[number]
-            entry.rows.append(row)
-            if len(entry.rows) < entry.expected:
-                continue
-            del pending[number]
-            _tell(study, entry, spec, runs)
-            told += 1
-            if progress is not None:
-                elapsed = time.perf_counter() - started
-                left = to_ask - told
-                progress(start_done + told, trials, _best(study), elapsed / told * left)
+        while told < to_ask:
+            # A wave: the trials asked together, all told before the next ask.  The
+            # sampler so sees the same history whatever order the flights end in
+            # (the study is reproducible from its sampler seed), and any executor
+            # works, one that takes all its jobs at once included.  Its cost: at the
+            # end of a wave a worker may wait for the last flight.
+            wave = [job for _ in range(min(wave_size, to_ask - told)) for job in ask()]
+            for row in executor.run(wave):
+                number = int(row["param.trial"])
+                entry = pending[number]
+                entry.rows.append(row)
+                if len(entry.rows) < entry.expected:
+                    continue
+                del pending[number]
+                _tell(study, entry, spec, runs)
+                told += 1
+                if progress is not None:
+                    elapsed = time.perf_counter() - started
+                    progress(start_done + told, trials, _best(study), elapsed / told * (to_ask - told))
     except BaseException:
         for _, entry in sorted(pending.items()):
             _interrupt(study, entry.trial, dict(entry.trial.params), dict(entry.trial.user_attrs))
