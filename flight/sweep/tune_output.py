@@ -122,6 +122,7 @@ def write_pareto_png(path: Path, trials: Sequence[FrozenTrial], fronts: Mapping[
                 "o-", color="tab:red", label="Pareto front")
         ax.set_xlabel(labels.get(attr, attr))
         ax.set_ylabel("mean position error, mm")
+        ax.ticklabel_format(axis="x", useOffset=False)
         ax.grid(True, alpha=0.3)
         ax.legend()
     fig.tight_layout()
