@@ -43,7 +43,7 @@ def add_tune_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
 
 
 def _executor(workers: int, ray: str | None) -> Executor:
-    from flight.sweep.executors import SerialExecutor
+    from flight.sweep.executors import LocalPool, SerialExecutor
 
     if ray is not None:
         from flight.sweep.ray_executor import (  # type: ignore[import-not-found,unused-ignore]  # ray loads only when asked for
@@ -51,14 +51,7 @@ def _executor(workers: int, ray: str | None) -> Executor:
         )
 
         return RayExecutor(ray, workers)  # type: ignore[no-any-return,unused-ignore]
-    if workers == 1:
-        return SerialExecutor()
-    from flight.sweep import executors
-
-    pool = getattr(executors, "LocalPool", None)
-    if pool is None:
-        return SerialExecutor()
-    return pool(workers)  # type: ignore[no-any-return]
+    return SerialExecutor() if workers == 1 else LocalPool(workers)
 
 
 def tune_main(args: argparse.Namespace) -> int:
