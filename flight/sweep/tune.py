@@ -214,8 +214,10 @@ def run_tune(spec: TuneSpec, out_dir: Path, study: optuna.Study, executor: Execu
                     elapsed = time.perf_counter() - started
                     progress(start_done + told, trials, _best(study), elapsed / told * (to_ask - told))
     except BaseException:
-        for _, entry in sorted(pending.items()):
+        for number, entry in sorted(pending.items()):
             _interrupt(study, entry.trial, dict(entry.trial.params), dict(entry.trial.user_attrs))
+            if not spec.keep_runs:
+                shutil.rmtree(runs / f"t{number:04d}", ignore_errors=True)
         raise
     done = finished_trials(study)
     return TuneResult(study, done, _best(study), told)
