@@ -26,7 +26,7 @@ import os
 import signal
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
@@ -92,7 +92,7 @@ def usable_cores() -> list[int]:
     return list(range(os.cpu_count() or 1))
 
 
-def _worker_main(conn: Connection, core: int | None, initializer: Callable[[], None] | None) -> None:
+def _worker_main(conn: Connection, core: int | None) -> None:
     """A pool worker: fly each job received on ``conn`` and send its row back, until EOF or ``None``."""
     # Its own session and process group: the pool kills the group, so the
     # emulator it starts dies with it, and a terminal's Ctrl-C reaches only the driver.
@@ -102,8 +102,6 @@ def _worker_main(conn: Connection, core: int | None, initializer: Callable[[], N
         # One core each: lockstep_handoff then picks the shared-core hand-off, and the
         # emulator child is pinned to this same core (EmulatorProcess).
         os.sched_setaffinity(0, {core})
-    if initializer is not None:
-        initializer()
     while True:
         try:
             job = conn.recv()
@@ -131,12 +129,10 @@ class LocalPool:
     in its own session: past a job's ``wall_limit_s`` plus ``grace_s`` the
     whole process group (worker and emulator) is killed, the row says
     ``timeout``, and a fresh worker takes the core.  A worker that dies gives
-    an ``error`` row.  ``initializer`` (a picklable function) runs once in each
-    worker before its first job.
+    an ``error`` row.
     """
 
-    def __init__(self, workers: int | None = None, *, grace_s: float = DEFAULT_GRACE_S,
-                 initializer: Callable[[], None] | None = None, pin: bool = True) -> None:
+    def __init__(self, workers: int | None = None, *, grace_s: float = DEFAULT_GRACE_S, pin: bool = True) -> None:
         cores = usable_cores()
         if workers is None:
             workers = len(cores)
@@ -145,13 +141,12 @@ class LocalPool:
         self.workers = workers
         self._cores: list[int | None] = [cores[i % len(cores)] if pin else None for i in range(workers)]
         self._grace_s = grace_s
-        self._initializer = initializer
         self._ctx = multiprocessing.get_context("spawn")
         self._pool: list[_Worker] = []
 
     def _start(self, core: int | None) -> _Worker:
         parent, child = self._ctx.Pipe(duplex=True)
-        proc = self._ctx.Process(target=_worker_main, args=(child, core, self._initializer), daemon=True,
+        proc = self._ctx.Process(target=_worker_main, args=(child, core), daemon=True,
                                  name=f"sweep-worker-{core}")
         proc.start()
         child.close()
