@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ("loop", "physics", "trajectory", "planning", "accuracy", "fuzz")
+ORDER = ("loop", "physics", "trajectory", "planning", "accuracy", "fuzz", "sweep")
 
 
 def main() -> int:
