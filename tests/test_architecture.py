@@ -29,7 +29,7 @@ def test_that_the_tree_keeps_every_contract() -> None:
     done = _lint_imports(ROOT)
 
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "5 kept, 0 broken" in done.stdout
+    assert "6 kept, 0 broken" in done.stdout
 
 
 BREACHES = {
@@ -41,6 +41,7 @@ BREACHES = {
     "a layer imports one above it": ("flight/offboard/phases.py", "import flight.runner", "each layer imports only"),
     "the emulator imports the flight": ("sim_vehicle/dynamics.py", "import flight.offboard.machine", "the emulator uses"),
     "two modules import each other": ("flight/planning/world.py", "import flight.planning.search", "no cycles"),
+    "ray outside its executor": ("flight/sweep/job.py", "import ray", "ray is an optional extra"),
 }
 
 
