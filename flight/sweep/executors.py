@@ -155,14 +155,20 @@ class LocalPool:
     def run(self, jobs: Iterable[FlightJob]) -> Iterator[dict[str, Any]]:
         """Fly ``jobs`` on the workers; yield each row as its flight ends (any order)."""
         pending = deque(jobs)
-        if not self._pool:
-            self._pool = [self._start(core) for core in self._cores[: max(1, min(self.workers, len(pending)))]]
+        wanted = max(1, min(self.workers, len(pending)))
+        self._pool += [self._start(core) for core in self._cores[len(self._pool):wanted]]
         try:
             while pending or any(w.job is not None for w in self._pool):
-                for w in self._pool:
+                for i, w in enumerate(self._pool):
                     if w.job is None and pending:
-                        w.job, w.started = pending.popleft(), time.monotonic()
-                        w.conn.send(w.job)
+                        job = pending.popleft()
+                        try:
+                            w.conn.send(job)
+                        except OSError:  # it died while idle: a fresh one takes the job
+                            _kill_group(w)
+                            w = self._pool[i] = self._start(w.core)
+                            w.conn.send(job)
+                        w.job, w.started = job, time.monotonic()
                 busy = [w for w in self._pool if w.job is not None]
                 now = time.monotonic()
                 deadline = min(w.started + w.job.wall_limit_s + self._grace_s for w in busy if w.job is not None)

@@ -1,8 +1,8 @@
 """The figures of a sweep: tracking error against each swept parameter, or per design point.
 
 For every numeric parameter the design varies (the seed aside), one figure of
-the mean Table I position error (cm) against it, a line per mission (or per
-controller kind when the missions are one), with the spread across seeds and
+the mean Table I position error (cm) against it, a line per mission and
+per value of the non-numeric swept parameters (controller, vehicle), with the spread across seeds and
 the other parameters shaded (min to max).  When nothing numeric was swept, a
 bar chart per design point.  matplotlib (the ``sweep`` extra) draws them with
 its Agg backend; without it the plots are skipped.
@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from flight.sweep.results import format_summary, summarize
+from flight.sweep.results import format_summary, param_label, summarize
 from flight.sweep.spec import SEED_PATH
 
 __all__ = ["MATPLOTLIB_MISSING", "log_to_rerun", "save_plots"]
@@ -38,20 +38,20 @@ def _numeric_params(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return out
 
 
-def _series_key(rows: Sequence[Mapping[str, Any]]) -> tuple[str, str]:
-    """What one line stands for: the mission when there are several, else the controller kind."""
-    missions = {r.get("mission") for r in rows}
-    if len(missions) > 1:
-        return "mission", "mission"
-    return "controller", "controller kind"
+def _categorical_params(rows: Sequence[Mapping[str, Any]], numeric: Sequence[str]) -> list[str]:
+    """The swept parameters that are not numbers (controller, vehicle, a choice of names)."""
+    cols: dict[str, None] = {}
+    for r in rows:
+        cols.update(dict.fromkeys(c for c in r if c.startswith("param.")))
+    skip = {f"param.{SEED_PATH}", "param.mission_file", *numeric}
+    return [c for c in cols if c not in skip and len({param_label(r.get(c)) for r in rows}) > 1]
 
 
-def _kind(row: Mapping[str, Any]) -> str:
-    c = row.get("param.controller")
-    if isinstance(c, Mapping):
-        return str(c.get("kind", "pd"))
-    kind = row.get("param.controller.kind")
-    return str(kind) if kind is not None else ("vehicle's" if c == "vehicle" else "as written")
+def _series_name(row: Mapping[str, Any], several_missions: bool, categorical: Sequence[str]) -> str:
+    """What one line stands for: the mission (when there are several) and the other non-numeric choices."""
+    parts = [str(row.get("mission"))] if several_missions else []
+    parts += [param_label(row.get(c)) for c in categorical]
+    return ", ".join(parts) or "all flights"
 
 
 def save_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
@@ -65,12 +65,14 @@ def save_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
     done = [r for r in rows if r.get("status") == "completed" and isinstance(r.get("pos_avg_m"), (int, float))]
     paths: list[Path] = []
     numeric = _numeric_params(done)
-    what, label = _series_key(done)
+    categorical = _categorical_params(done, numeric)
+    several = len({r.get("mission") for r in done}) > 1
+    label = ", ".join((["mission"] if several else []) + [c[6:] for c in categorical]) or None
     for col in numeric:
         fig, ax = plt.subplots(figsize=(7.0, 4.5), layout="constrained")
         series: dict[str, dict[float, list[float]]] = {}
         for r in done:
-            name = str(r.get("mission")) if what == "mission" else _kind(r)
+            name = _series_name(r, several, categorical)
             series.setdefault(name, {}).setdefault(float(r[col]), []).append(100.0 * float(r["pos_avg_m"]))
         for name, by_x in sorted(series.items()):
             xs = sorted(by_x)
@@ -82,7 +84,7 @@ def save_plots(rows: Sequence[Mapping[str, Any]], folder: Path) -> list[Path]:
         ax.set_ylabel("mean position error, Table I (cm)")
         ax.set_title(f"Tracking error against {path}\n(shaded: min to max over seeds and other parameters)")
         ax.grid(True, alpha=0.3)
-        ax.legend(title=label)
+        ax.legend(title=label, fontsize="small")
         out = folder / f"error_vs_{_safe(path)}.png"
         fig.savefig(out, dpi=110)
         plt.close(fig)

@@ -20,7 +20,7 @@ import numpy as np
 from flight.errors import ConfigError
 from flight.sweep.spec import SEED_PATH
 
-__all__ = ["ResultsTable", "format_summary", "read_rows", "summarize", "write_parquet"]
+__all__ = ["ResultsTable", "format_summary", "param_label", "point_of", "read_rows", "summarize", "write_parquet"]
 
 _TEXT_COLUMNS = {"key", "status", "reason", "outcome", "mission"}
 
@@ -172,13 +172,25 @@ def summarize(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def param_label(value: Any) -> str:
+    """A parameter's value as a short label (a controller mapping as its kind and gains)."""
+    if isinstance(value, str) and value[:1] == "{":
+        value = _parse("param", value)
+    if isinstance(value, Mapping):
+        gains = value.get("gains", "seed_hardware")
+        if isinstance(gains, Mapping):
+            gains = " ".join(f"{k}={v}" for k, v in gains.items())
+        return f"{value.get('kind', 'pd')} {gains}"
+    return _cell(value)
+
+
 def _short(point: Mapping[str, str]) -> str:
     parts = []
     for path, value in point.items():
         if path == "mission":
             continue
         name = path.rsplit(".", 1)[-1] if path.startswith(("emulator.", "trajectory.")) else path
-        parts.append(f"{name}={value}")
+        parts.append(f"{name}={param_label(value)}")
     return " ".join(parts) or "-"
 
 

@@ -186,8 +186,8 @@ def _job(tmp_path: Path, key: str, wall_limit_s: float = 60.0, **overrides: Any)
                      run_dir=str(tmp_path / "runs" / key), wall_limit_s=wall_limit_s)
 
 
-def _stop_worker_once_flying(samples: Path, stopped: list[int]) -> None:
-    """Freeze (SIGSTOP) this process's pool worker once its flight writes samples: a hang no signal handler ends."""
+def _signal_worker_once_flying(samples: Path, signum: int, sent: list[int]) -> None:
+    """Send ``signum`` to this process's pool worker once its flight has written samples."""
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline:
         if samples.exists() and len(samples.read_text().splitlines()) > 10:
@@ -200,33 +200,44 @@ def _stop_worker_once_flying(samples: Path, stopped: list[int]) -> None:
         except OSError:
             continue
         if ppid == me and sid == pid:  # a child leading its own session: the worker
-            os.kill(pid, signal.SIGSTOP)
-            stopped.append(pid)
+            os.kill(pid, signum)
+            sent.append(pid)
 
 
-def test_that_invalid_timed_out_and_hung_flights_are_rows_and_the_sweep_goes_on(tmp_path: Path) -> None:
+def test_that_invalid_timed_out_crashed_and_hung_flights_are_rows_and_the_sweep_goes_on(tmp_path: Path) -> None:
     # Fixture: a trajectory too fast for the vehicle (found at planning); a limit far
-    # below what the flight needs (the worker's own SIGALRM ends it); a flight whose
-    # worker freezes mid-flight (only the pool's kill ends it); good flights between.
+    # below what the flight needs (the worker's own SIGALRM ends it); a worker killed
+    # mid-flight; a worker frozen mid-flight (SIGSTOP: only the pool's kill ends it);
+    # good flights between.
     jobs = [_job(tmp_path, "invalid", **{"trajectory.segment_time_s": 0.2, "route.waypoints[1][2]": 1.9}),
             _job(tmp_path, "slow", wall_limit_s=0.5), _job(tmp_path, "good"),
-            _job(tmp_path, "hung", wall_limit_s=5.0, hold_s=30.0), _job(tmp_path, "after")]
+            _job(tmp_path, "killed", hold_s=30.0), _job(tmp_path, "hung", wall_limit_s=5.0, hold_s=30.0),
+            _job(tmp_path, "after")]
+    killed: list[int] = []
     stopped: list[int] = []
-    freezer = threading.Thread(target=_stop_worker_once_flying, args=(tmp_path / "runs" / "hung" / "samples.csv", stopped))
+
+    def saboteur() -> None:
+        _signal_worker_once_flying(tmp_path / "runs" / "killed" / "samples.csv", signal.SIGKILL, killed)
+        _signal_worker_once_flying(tmp_path / "runs" / "hung" / "samples.csv", signal.SIGSTOP, stopped)
+
+    thread = threading.Thread(target=saboteur)
     # Test
     with LocalPool(1, grace_s=0.5) as pool:
-        freezer.start()
+        thread.start()
         rows = {r["key"]: r for r in pool.run(jobs)}
-        freezer.join()
+        thread.join()
         # Assert
         assert rows["invalid"]["status"] == "invalid" and "infeasible" in rows["invalid"]["reason"]
         assert rows["slow"]["status"] == "timeout" and "wall-clock limit of 0.5 s" in rows["slow"]["reason"]
         assert rows["good"]["status"] == rows["after"]["status"] == "completed"
+        assert len(killed) == len(stopped) == 1 and killed != stopped
+        assert rows["killed"]["status"] == "error"
+        assert rows["killed"]["reason"] == f"worker {killed[0]} died mid-flight (killed by signal 9)"
         hung = rows["hung"]
-        assert len(stopped) == 1
         assert hung["status"] == "timeout" and f"worker {stopped[0]} and its emulator" in hung["reason"]
         assert 5.5 <= hung["wall_time_s"] < 9.0
-        assert stopped[0] not in _sessions().values(), "a process of the killed worker's session survived"
+        sessions = set(_sessions().values())
+        assert killed[0] not in sessions and stopped[0] not in sessions, "a process of a killed worker's session survived"
 
 
 # --- the command: interrupt, resume, exit status ----------------------------------------------
