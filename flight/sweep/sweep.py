@@ -26,7 +26,7 @@ from flight.sweep.plots import MATPLOTLIB_MISSING, log_to_rerun, save_plots
 from flight.sweep.results import ResultsTable, format_summary, read_rows, summarize, write_parquet
 from flight.sweep.spec import SweepSpec, design, spec_hash
 
-__all__ = ["HASH_PREFIX", "Progress", "SweepOutcome", "prepare_folder", "run_sweep"]
+__all__ = ["HASH_PREFIX", "Progress", "SweepOutcome", "columns_for", "prepare_folder", "run_sweep", "start_folder"]
 
 HASH_PREFIX = "# flight sweep spec sha256: "
 """The last line of an output folder's ``spec.yaml``: the hash a resume must match."""
@@ -44,7 +44,7 @@ class SweepOutcome:
 
 
 def prepare_folder(spec: SweepSpec, out: Path, *, resume: bool) -> tuple[list[FlightJob], list[dict[str, Any]]]:
-    """Make (or, resuming, check) the output folder; the jobs still to fly and the rows already there.
+    """Check the output folder (nothing is written); the jobs still to fly and the rows already there.
 
     Raises
     ------
@@ -69,14 +69,18 @@ def prepare_folder(spec: SweepSpec, out: Path, *, resume: bool) -> tuple[list[Fl
     rows = read_rows(out / "results.csv") if resume else []
     done = {r["key"] for r in rows}
     todo = [j for j in jobs if j.key not in done]
+    return todo, rows
+
+
+def start_folder(spec: SweepSpec, out: Path, todo: Sequence[FlightJob], *, resume: bool) -> None:
+    """Write a new folder's ``spec.yaml``; resuming, delete the half-written run directories of ``todo``."""
     if resume:
         for job in todo:  # half-written by a flight that never made it into the table
             shutil.rmtree(job.run_dir, ignore_errors=True)
-    else:
-        (out / "runs").mkdir(parents=True, exist_ok=True)
-        text = spec.text if spec.text.endswith("\n") else spec.text + "\n"
-        copy.write_text(text + HASH_PREFIX + digest + "\n", encoding="utf-8")
-    return todo, rows
+        return
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    text = spec.text if spec.text.endswith("\n") else spec.text + "\n"
+    (out / "spec.yaml").write_text(text + HASH_PREFIX + spec_hash(spec.text) + "\n", encoding="utf-8")
 
 
 def columns_for(spec: SweepSpec) -> list[str]:
@@ -159,11 +163,13 @@ def run_sweep(spec: SweepSpec, out: Path, executor_factory: Callable[[], Executo
     flown = 0
     interrupted = False
     total = len(todo) + len(old_rows)
+    executor = executor_factory() if todo else None  # an executor that cannot start fails before the folder is made
+    start_folder(spec, out, todo, resume=resume)
     with ResultsTable(out / "results.csv", columns) as table, Progress(total, len(old_rows), stream,
                                                                         every_s=progress_every_s) as progress:
-        if todo:
+        if executor is not None:
             try:
-                with executor_factory() as executor:
+                with executor:
                     for row in executor.run(todo):
                         table.append(row)
                         progress.add(row)

@@ -6,6 +6,7 @@ loopback UDP: a hover to 0.5 m with a short hold (1-2 s of wall time each).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import signal
@@ -13,6 +14,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -75,12 +77,20 @@ def _sessions() -> dict[int, int]:
     return out
 
 
+class _SharedCoreSerial(SerialExecutor):
+    """The serial reference with both processes of a flight on one core: on a machine busy with
+    other work, two busy-polling processes wait for cores; the rows are the same either way."""
+
+    def run(self, jobs: Iterable[FlightJob]) -> Iterator[dict[str, Any]]:
+        return super().run(dataclasses.replace(j, handoff="shared-core") for j in jobs)
+
+
 @pytest.fixture(scope="module")
 def serial_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny sweep flown one flight at a time in this process: the reference."""
     root = tmp_path_factory.mktemp("serial")
     spec = load_spec(_write(root))
-    outcome = run_sweep(spec, root / "out", SerialExecutor, stream=io.StringIO())
+    outcome = run_sweep(spec, root / "out", _SharedCoreSerial, stream=io.StringIO())
     assert outcome.failed == 0 and outcome.total == 4
     return root / "out"
 
