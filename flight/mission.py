@@ -98,6 +98,7 @@ class ControllerSpec:
     gains: Gains
     integral: IntegralGains = field(default_factory=IntegralGains)
     bias_compensation: bool = False
+    drag_compensation: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -354,11 +355,15 @@ def vehicle_controller(vehicle: VehicleProfile, ref: str) -> ControllerSpec:
 
 
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
-    r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation"})
+    r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation", "drag_compensation"})
     bias = data.get("bias_compensation", False)
     if not isinstance(bias, bool):
         raise ConfigError(src, "controller.bias_compensation", f"expected true or false, got {bias!r}",
                           "write bias_compensation: true (cancel what the estimator learns the thrust model misses)")
+    drag = data.get("drag_compensation", False)
+    if not isinstance(drag, bool):
+        raise ConfigError(src, "controller.drag_compensation", f"expected true or false, got {drag!r}",
+                          "write drag_compensation: true (cancel the vehicle profile's drag_coefficient_n_s_m)")
     kind = r.text("kind", "pd", ("pd", "geometric"))
     integral = _integral(src, r.mapping("integral")) if r.has("integral") else IntegralGains()
     if r.has("integral") and kind != "geometric":
@@ -368,7 +373,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw], integral, bias)
+        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -380,7 +385,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias)  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag)  # type: ignore[arg-type]
 
 
 def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:

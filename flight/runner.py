@@ -213,9 +213,16 @@ class EmulatorProcess:
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         assert self._proc.stdout is not None
-        # The first start on a machine compiles the physics kernels (numba): allow a minute.
-        ready, _, _ = select.select([self._proc.stdout], [], [], 60.0)
-        line = self._proc.stdout.readline() if ready else ""
+        try:
+            # The first start on a machine compiles the physics kernels (numba): allow a minute.
+            ready, _, _ = select.select([self._proc.stdout], [], [], 60.0)
+            line = self._proc.stdout.readline() if ready else ""
+        except BaseException:
+            # Interrupted while it starts (Ctrl-C, a sweep's wall-clock limit): __exit__ will not
+            # run, and a lockstep emulator would wait for its peer for ever.
+            self._proc.kill()
+            self._proc.wait(timeout=10)
+            raise
         if "listening on" not in line:
             self._proc.kill()
             self._proc.wait(timeout=10)
@@ -253,9 +260,14 @@ def _controller(mission: Mission) -> PDController | GeometricController:
     v = mission.vehicle
     spec = mission.controller
     limits = {"mass_kg": v.mass_kg, "max_thrust_n": v.max_thrust_n, "max_tilt_rad": math.radians(v.limits.max_tilt_deg)}
+    drag: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    if spec.drag_compensation:
+        c = v.drag_coefficient_n_s_m
+        drag = (c[0] / v.mass_kg, c[1] / v.mass_kg, c[2] / v.mass_kg)
     if spec.kind == "geometric":
-        return GeometricController(spec.gains, integral=spec.integral, bias_compensation=spec.bias_compensation, **limits)
-    return PDController(spec.gains, bias_compensation=spec.bias_compensation, **limits)
+        return GeometricController(spec.gains, integral=spec.integral, bias_compensation=spec.bias_compensation,
+                                   drag_1_s=drag, **limits)
+    return PDController(spec.gains, bias_compensation=spec.bias_compensation, drag_1_s=drag, **limits)
 
 
 def fly(

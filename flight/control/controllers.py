@@ -85,6 +85,10 @@ class AttitudeCommand:
 class Controller(Protocol):
     """What the offboard loop needs of a position controller."""
 
+    drag_1_s: Vector3
+    """Linear drag per unit mass the controller cancels (1/s per axis; zero: none). The loop's
+    estimator expects the same drag of the vehicle, so its bias learns only what is left."""
+
     def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
         """The acceleration the controller asks for now, ENU, m/s^2."""
 
@@ -110,10 +114,17 @@ class PDController:
         (:attr:`EstimatedState.bias_m_s2`) from ``a_c``: a disturbance observer
         that cancels what the thrust model misses (the hover thrust an
         autopilot reports wrongly, a payload, drag).  Off: the seed's law exactly.
+    drag_1_s:
+        Linear drag per unit mass (the profile's ``drag_coefficient_n_s_m`` over
+        its mass, 1/s per axis): ``a_c`` adds the acceleration drag takes at the
+        reference velocity, ``drag_1_s * v_d``, so that the feed-forward flies
+        the trajectory's speed instead of lagging it by ``drag v / kp``.  A
+        learned bias is a constant and cannot follow a drag that changes with
+        every turn.  Zero: the seed's law exactly.
     """
 
     def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
-                 bias_compensation: bool = False) -> None:
+                 bias_compensation: bool = False, drag_1_s: Vector3 = (0.0, 0.0, 0.0)) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
@@ -121,18 +132,20 @@ class PDController:
         self.max_thrust_n = max_thrust_n
         self.max_tilt_rad = max_tilt_rad
         self.bias_compensation = bias_compensation
+        self.drag_1_s = drag_1_s
 
     def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
         """Eq. (2): commanded acceleration ``a_c`` in the ENU world, m/s^2 (less the learned bias
-        with ``bias_compensation``)."""
+        with ``bias_compensation``, plus the drag at the reference velocity with ``drag_1_s``)."""
         kp, kd = self.gains.kp, self.gains.kd
         x, v = state.position_m, state.velocity_m_s
         xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
         b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
+        d = self.drag_1_s
         return (
-            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) - b[0],
-            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) - b[1],
-            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) - b[2],
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) - b[0] + d[0] * vd[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) - b[1] + d[1] * vd[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) - b[2] + d[2] * vd[2],
         )
 
     def update(self, state: EstimatedState, reference: Setpoint) -> AttitudeCommand:
@@ -180,15 +193,17 @@ class GeometricController:
 
     Tilt is limited by shrinking the horizontal part of ``f``, keeping the
     vertical part (altitude has priority over position, as in PX4).
-    ``bias_compensation`` works as in :class:`PDController`.
+    ``bias_compensation`` and ``drag_1_s`` work as in :class:`PDController`.
     """
 
     def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
-                 integral: IntegralGains | None = None, bias_compensation: bool = False) -> None:
+                 integral: IntegralGains | None = None, bias_compensation: bool = False,
+                 drag_1_s: Vector3 = (0.0, 0.0, 0.0)) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
         self.bias_compensation = bias_compensation
+        self.drag_1_s = drag_1_s
         self.integral_gains = integral or IntegralGains()
         self.mass_kg = mass_kg
         self.max_thrust_n = max_thrust_n
@@ -215,10 +230,11 @@ class GeometricController:
         xd, vd, ad = reference.position_m, reference.velocity_m_s, reference.acceleration_m_s2
         ia = self.integral_m_s2
         b = state.bias_m_s2 if self.bias_compensation else (0.0, 0.0, 0.0)
+        d = self.drag_1_s
         return (
-            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) + ia[0] - b[0],
-            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) + ia[1] - b[1],
-            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) + ia[2] - b[2],
+            ad[0] + kd[0] * (vd[0] - v[0]) + kp[0] * (xd[0] - x[0]) + ia[0] - b[0] + d[0] * vd[0],
+            ad[1] + kd[1] * (vd[1] - v[1]) + kp[1] * (xd[1] - x[1]) + ia[1] - b[1] + d[1] * vd[1],
+            ad[2] + kd[2] * (vd[2] - v[2]) + kp[2] * (xd[2] - x[2]) + ia[2] - b[2] + d[2] * vd[2],
         )
 
     def _advance_integral(self, state: EstimatedState, reference: Setpoint) -> None:

@@ -251,7 +251,8 @@ class ControlLoop(FlightState):
         return self._setup.speed_up_m_s, self._setup.speed_dn_m_s
 
     def _expected_acceleration(self, thrust_n: float, state: EstimatedState) -> tuple[float, float, float]:
-        """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity (ENU).
+        """What a thrust command makes the vehicle do: thrust along the measured body axis, less gravity
+        and, where the controller cancels drag, the drag it expects at the estimated velocity (ENU).
 
         While the reference waits for a vehicle that does not lift off (its motors
         still spooling up) the floor takes the thrust, and on the floor (within
@@ -266,6 +267,10 @@ class ControlLoop(FlightState):
         ax = a * 2.0 * (x * z + w * y)
         ay = a * 2.0 * (y * z - w * x)
         az = a * (1.0 - 2.0 * (x * x + y * y)) - GRAVITY_M_S2
+        d = self._controller.drag_1_s
+        if d != (0.0, 0.0, 0.0):
+            v = state.velocity_m_s
+            ax, ay, az = ax - d[0] * v[0], ay - d[1] * v[1], az - d[2] * v[2]
         if az <= 0.0 and state.position_m[2] < self._floor_z_m + _ON_FLOOR_M:
             return (0.0, 0.0, 0.0)
         return (ax, ay, az)

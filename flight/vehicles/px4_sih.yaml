@@ -27,3 +27,7 @@ controller:
   kind: pd
   gains: {kp: [6, 6, 8], kd: [4, 4, 5]}
   bias_compensation: true
+  # SIH_KDV's drag is 1 m/s^2 per m/s on this 1 kg airframe: at the seed trajectories' 1 m/s it
+  # lagged the reference by drag v / kp, 13-16 cm, which a constant learned bias cannot follow
+  # through a turn. Cancelled from drag_coefficient_n_s_m above (and expected by the estimator).
+  drag_compensation: true

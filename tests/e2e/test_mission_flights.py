@@ -74,6 +74,29 @@ def test_that_the_geometric_controller_holds_height_through_fast_turns_where_pd_
 
 
 @pytest.mark.slow
+def test_that_drag_compensation_halves_the_lag_of_a_draggy_airframe(fly_lockstep: FlyFn) -> None:
+    # Fixture: trajectory1 (1.3 m/s peak) on the px4_sih airframe, whose drag (SIH_KDV, 1 N per m/s on
+    # 1 kg) lagged the reference by 13-16 cm at speed; its profile cancels it, the copy without does not.
+    import dataclasses
+
+    from flight.files import load_vehicle
+    from flight.mission import load_mission
+
+    vehicle = load_vehicle("px4_sih")
+    mission = load_mission(MISSIONS / "trajectory1.yaml").with_vehicle(vehicle, "px4_sih")
+    assert mission.controller.drag_compensation
+    without = dataclasses.replace(mission, controller=dataclasses.replace(mission.controller, drag_compensation=False))
+    # Test
+    on, _ = fly_lockstep(mission)
+    off, _ = fly_lockstep(without)
+    # Assert: measured 2.5 / 2.9 cm against 4.6 / 5.3 cm in x / y
+    assert on["completed"] and off["completed"]
+    for axis in (0, 1):
+        assert on["position_error"]["average"][axis] < 0.6 * off["position_error"]["average"][axis], (on, off)
+        assert on["position_error"]["max"][axis] < off["position_error"]["max"][axis]
+
+
+@pytest.mark.slow
 def test_that_integral_action_absorbs_an_unknown_mass(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
     # Fixture: believed 0.2 kg, true 0.22 kg (the seed had no scale); PD sags ~9 cm here.
     path = write_mission({

@@ -371,3 +371,28 @@ def test_that_bias_compensation_cancels_the_learned_bias_and_is_off_by_default(k
     assert plain == pytest.approx((0.0, 0.0, 0.0))
     assert compensated == pytest.approx((0.3, -0.2, -0.5))
     assert thrust == pytest.approx(MASS * (G - 0.5))  # level: the vertical part is all the measured body z sees
+
+
+@pytest.mark.parametrize("kind", ["pd", "geometric"])
+def test_that_drag_compensation_asks_for_the_drag_at_the_reference_velocity_and_is_off_by_default(kind: str) -> None:
+    # Fixture: on the reference, flying at (1, -2, 0.5) m/s; drag per unit mass 0.5 / 1.0 / 0.2 1/s
+    import dataclasses
+
+    moving = dataclasses.replace(state(), velocity_m_s=(1.0, -2.0, 0.5))
+    reference = dataclasses.replace(setpoint(), velocity_m_s=(1.0, -2.0, 0.5))
+    limits = {"mass_kg": MASS, "max_thrust_n": 10.0, "max_tilt_rad": 1.2}
+    drag = (0.5, 1.0, 0.2)
+
+    def make(d: tuple[float, float, float] | None) -> PDController | GeometricController:
+        extra = {} if d is None else {"drag_1_s": d}
+        if kind == "pd":
+            return PDController(SEED_HARDWARE_GAINS, **extra, **limits)  # type: ignore[arg-type]
+        return GeometricController(SEED_HARDWARE_GAINS, integral=IntegralGains(ki=(0.0, 0.0, 0.0)), **extra, **limits)  # type: ignore[arg-type]
+
+    # Test
+    plain = make(None).commanded_acceleration(moving, reference)
+    compensated = make(drag).commanded_acceleration(moving, reference)
+    # Assert: the seed's law asks for nothing on the reference; compensation for drag x v_d, axis by axis
+    assert plain == pytest.approx((0.0, 0.0, 0.0))
+    assert compensated == pytest.approx((0.5, -2.0, 0.1))
+    assert make(None).drag_1_s == (0.0, 0.0, 0.0)
