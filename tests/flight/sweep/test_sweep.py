@@ -302,7 +302,7 @@ def test_that_a_sweep_with_a_failed_flight_exits_1(tmp_path: Path, capsys: pytes
     spec = _write(tmp_path, "name: f\nmissions: [short_hover.yaml]\n"
                             "grid: {trajectory.segment_time_s: [1.0, 0.15]}\nlimits: {flight_wall_s: 60}\n")
     # Test
-    status = main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "2"])
+    status = main(["sweep", str(spec), "--out", str(tmp_path / "out"), "--workers", "1"])
     # Assert
     assert status == 1
     rows = {r["key"]: r for r in read_rows(tmp_path / "out" / "results.csv")}
