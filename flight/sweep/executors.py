@@ -30,6 +30,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
+from pathlib import Path
 from types import TracebackType
 from typing import Any, Protocol, Self
 
@@ -109,7 +110,38 @@ def _worker_main(conn: Connection, core: int | None) -> None:
             return
         if job is None:
             return
-        conn.send(run_job(job))
+        row = run_job(job)
+        _kill_leftovers()
+        conn.send(row)
+
+
+def _kill_leftovers() -> None:
+    """SIGKILL and reap whatever a finished flight left in this worker's process group.
+
+    A wall-clock limit that strikes while the emulator is starting (after its
+    process exists, before the flight holds it) leaves it running with no one
+    to stop it; it is in this worker's group, so it is found here.
+    """
+    me = os.getpid()
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return
+    for entry in proc.iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == me and fields[0] != "Z":  # fields: state, ppid, pgrp, session
+            pid = int(entry.name)
+            log.warning("killing process %d left behind by the last flight", pid)
+            try:
+                os.kill(pid, signal.SIGKILL)
+                if int(fields[1]) == me:
+                    os.waitpid(pid, 0)
+            except (ProcessLookupError, ChildProcessError):
+                pass
 
 
 @dataclass(slots=True)

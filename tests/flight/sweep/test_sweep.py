@@ -210,8 +210,9 @@ def _signal_worker_once_flying(samples: Path, signum: int, sent: list[int]) -> N
         except OSError:
             continue
         if ppid == me and sid == pid:  # a child leading its own session: the worker
+            members = sum(1 for s in _sessions().values() if s == pid)
             os.kill(pid, signum)
-            sent.append(pid)
+            sent += [pid, members]
 
 
 def test_that_invalid_timed_out_crashed_and_hung_flights_are_rows_and_the_sweep_goes_on(tmp_path: Path) -> None:
@@ -240,7 +241,9 @@ def test_that_invalid_timed_out_crashed_and_hung_flights_are_rows_and_the_sweep_
         assert rows["invalid"]["status"] == "invalid" and "infeasible" in rows["invalid"]["reason"]
         assert rows["slow"]["status"] == "timeout" and "wall-clock limit of 0.5 s" in rows["slow"]["reason"]
         assert rows["good"]["status"] == rows["after"]["status"] == "completed"
-        assert len(killed) == len(stopped) == 1 and killed != stopped
+        assert len(killed) == len(stopped) == 2 and killed[0] != stopped[0]
+        # The worker and this flight's emulator: nothing left over from the flight that timed out.
+        assert killed[1] == 2
         assert rows["killed"]["status"] == "error"
         assert rows["killed"]["reason"] == f"worker {killed[0]} died mid-flight (killed by signal 9)"
         hung = rows["hung"]
