@@ -117,12 +117,20 @@ def tune_main(args: argparse.Namespace) -> int:
     write_pareto_png(out / "pareto.png", trials_done, fronts)
     profile = out / f"{spec.profile_name}.yaml"
     write_profile(profile, spec, result.best, command, len(trials_done))
-    own = [m.name for m, d in zip(spec.missions, spec.documents) if d.get("controller") != "vehicle"]
+    own = [m.name for m in spec.missions if _names_own_controller(m)]
     print(f"wrote {out / 'trials.csv'}, {out / 'pareto.png'} and {profile}")
     print(f"fly it: flight fly MISSION --vehicle {profile}  (missions with `controller: vehicle`)")
     if own:
         print(f"note: {', '.join(own)} name their own controller: --vehicle does not change their gains")
     return 0
+
+
+def _names_own_controller(mission: Path) -> bool:
+    """Whether the mission file names its own controller (the profile's then does not reach it)."""
+    import yaml
+
+    doc = yaml.safe_load(mission.read_text(encoding="utf-8"))
+    return isinstance(doc, dict) and doc.get("controller") != "vehicle"
 
 
 def _clock(seconds: float) -> str:
