@@ -12,9 +12,6 @@ from typing import Any, Self
 
 import pytest
 import yaml
-
-pytest.importorskip("optuna")
-
 from optuna.trial import TrialState
 
 from flight.cli import main
