@@ -144,27 +144,26 @@ class _StopAfter:
 
 
 def test_that_an_interrupted_study_resumes_without_reflying_a_finished_trial(tmp_path: Path) -> None:
-    # Fixture: two seeds, so a trial is two flights; Ctrl-C after 5 flights (2 trials and half a third)
+    # Fixture: two seeds, so a trial is two flights; Ctrl-C after 3 flights (trial 0 and half of trial 1)
     spec = load_tune_spec(_write_spec(tmp_path, seeds=[0, 1]))
     out = tmp_path / "out"
-    first = _StopAfter(rows=5)
+    first = _StopAfter(rows=3)
     with pytest.raises(KeyboardInterrupt):
-        run_tune(spec, out, open_study(spec, out, resume=False), first, trials=4)
+        run_tune(spec, out, open_study(spec, out, resume=False), first, trials=2)
     before = finished_trials(open_study(spec, out, resume=True))
     # Test
     second = _StopAfter()
-    result = run_tune(spec, out, open_study(spec, out, resume=True), second, trials=4)
-    # Assert
-    assert [t.number for t in before] == [0, 1]
-    assert len(result.trials) == 4
-    assert [(t.number, t.params) for t in result.trials[:2]] == [(t.number, t.params) for t in before]
-    flown_first = {k.split("-")[0] for k in first.flown}
-    assert len(second.flown) == 2 * 2  # two more trials of two flights; trials 0 and 1 are not flown again
-    assert not {k.split("-")[0] for k in second.flown} & {"t0000", "t0001"}
-    assert "t0002" in flown_first and "t0002" not in {k.split("-")[0] for k in second.flown}
-    # the interrupted trial's values are flown again first, under a new number
+    result = run_tune(spec, out, open_study(spec, out, resume=True), second, trials=2)
+    # Assert: trial 0 stays as it was and is not flown again; the cut trial is flown again, as trial 2
+    assert [t.number for t in before] == [0]
+    assert [t.number for t in result.trials] == [0, 2]
+    assert (result.trials[0].params, result.trials[0].values) == (before[0].params, before[0].values)
+    assert [k.split("-")[0] for k in first.flown] == ["t0000", "t0000", "t0001"]
+    assert [k.split("-")[0] for k in second.flown] == ["t0002", "t0002"]
     interrupted = next(t for t in open_study(spec, out, resume=True).get_trials() if t.user_attrs.get("interrupted"))
-    assert result.trials[2].params == interrupted.params
+    assert interrupted.number == 1
+    assert result.trials[1].params == interrupted.params
+    assert not (out / "runs" / "t0001").exists()
 
 
 def test_that_a_fresh_study_refuses_an_existing_one_and_resume_needs_one(tmp_path: Path) -> None:
