@@ -7,6 +7,7 @@ resumable: the resume command is printed), 2 bad input (nothing flew).
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import signal
 import sys
@@ -42,15 +43,15 @@ def add_tune_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
     return p
 
 
-def _executor(workers: int, ray: str | None) -> Executor:
+def _executor(workers: int | None, ray: str | None) -> Executor:
+    """``--ray``: a Ray cluster (``workers`` None: the cluster's CPUs); else the local pool, or in process for 1."""
     from flight.sweep.executors import LocalPool, SerialExecutor
 
     if ray is not None:
-        from flight.sweep.ray_executor import (  # type: ignore[import-not-found,unused-ignore]  # ray loads only when asked for
-            RayExecutor,
-        )
+        from flight.sweep.ray_executor import RayExecutor  # ray loads only when asked for
 
-        return RayExecutor(ray, workers)  # type: ignore[no-any-return,unused-ignore]
+        return RayExecutor(ray, workers)
+    workers = workers or os.cpu_count() or 1
     return SerialExecutor() if workers == 1 else LocalPool(workers)
 
 
@@ -73,7 +74,7 @@ def tune_main(args: argparse.Namespace) -> int:
     trials = spec.trials if args.trials is None else args.trials
     workers = spec.workers if args.workers is None else args.workers
     for option, value in (("--trials", trials), ("--workers", workers)):
-        if value < 1:
+        if value is not None and value < 1:
             raise ConfigError(option, option[2:], f"needs at least 1, got {value}", f"give e.g. {option} 2")
     out = args.out or Path("logs") / "tune" / args.spec.stem
     if out.exists() and not out.is_dir():

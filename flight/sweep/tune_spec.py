@@ -15,7 +15,7 @@ the fix, and nothing flies on a bad one)::
     trials: 40
     sampler: tpe                      # tpe | random
     sampler_seed: 0
-    workers: 2                        # default: the machine's cores
+    workers: 2                        # default: the machine's cores (on Ray: the cluster's CPUs)
     limits: {flight_wall_s: 300}
     keep_runs: false                  # keep every flight's run directory (default: drop them once scored)
     profile_name: nano_tuned          # the name in the written vehicle profile
@@ -24,7 +24,6 @@ the fix, and nothing flies on a bad one)::
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,7 +74,7 @@ class TuneSpec:
     trials: int
     sampler: str
     sampler_seed: int
-    workers: int
+    workers: int | None
     flight_wall_s: float
     keep_runs: bool
     profile_name: str
@@ -136,7 +135,7 @@ def load_tune_spec(path: Path) -> TuneSpec:
     spec = TuneSpec(source=path.resolve(), missions=missions, documents=documents, seeds=seeds, fixed=dict(fixed),
                     params=params, start=start, trials=trials, sampler=str(sampler),
                     sampler_seed=_int(src, "sampler_seed", data.get("sampler_seed", 0), 0),
-                    workers=_int(src, "workers", data.get("workers", os.cpu_count() or 1), 1),
+                    workers=None if data.get("workers") is None else _int(src, "workers", data["workers"], 1),
                     flight_wall_s=float(wall), keep_runs=keep, profile_name=name, vehicle=vehicle)
     _check_points(spec)
     return spec
