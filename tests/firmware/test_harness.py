@@ -1,13 +1,17 @@
-"""The firmware harness itself: finding the firmware, starting and stopping it, and that a fresh
-instance answers as the stack needs (HEARTBEAT, a pose stream on request)."""
+"""The firmware harness itself: finding the firmware, starting and stopping it, that a fresh
+instance answers as the stack needs (HEARTBEAT, a pose stream on request), and ``sim-mocap-bridge``
+on its simulator's truth (ATT_POS_MOCAP)."""
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -19,6 +23,7 @@ from tests.firmware.firmware import (
     REPO_ROOT,
     Firmware,
     InstanceAllocator,
+    RunningFirmware,
     find_firmware_dir,
     port_free,
     watch_pose,
@@ -69,7 +74,7 @@ def test_that_without_the_variable_the_folder_beside_the_clone_is_used(tmp_path:
 def test_that_an_absent_firmware_skips_on_a_users_clone_and_fails_in_ci(tmp_path: Path, ci: str, outcome: str) -> None:
     # Fixture: a firmware test run in a child pytest, with the firmware folder pointing nowhere
     env = dict(os.environ, **{FIRMWARE_DIR_ENV: str(tmp_path / "absent"), "CI": ci})
-    test = "tests/firmware/test_harness.py::test_that_a_fresh_instance_answers_heartbeat_and_streams_a_pose[px4]"
+    test = "tests/firmware/test_harness.py::test_that_a_fresh_instance_answers_streams_a_pose_feeds_the_mocap_bridge_and_stops_freeing_its_ports[px4]"
 
     # Test
     done = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-q", test], cwd=REPO_ROOT,
@@ -114,13 +119,17 @@ def test_that_a_lease_skips_leased_numbers_and_numbers_with_a_busy_port() -> Non
 
 
 @pytest.mark.firmware
-def test_that_a_fresh_instance_answers_heartbeat_and_streams_a_pose(
+def test_that_a_fresh_instance_answers_streams_a_pose_feeds_the_mocap_bridge_and_stops_freeing_its_ports(
     firmware: Firmware, start_firmware_instance: StartFirmware
 ) -> None:
+    # One firmware start for three checks (each start costs CI time): the instance as the stack
+    # meets it, sim-mocap-bridge on its simulator's truth, and the harness's stop.
     # Fixture: a fresh instance at the tests' speed-up
     running = start_firmware_instance(firmware)
+    assert running.alive()
 
-    # Test: connect as the stack does, ask for LOCAL_POSITION_NED at 50 Hz, watch 2 s of its time
+    # Test 1: connect as the stack does, ask for LOCAL_POSITION_NED at 50 Hz, watch 2 s of its time.
+    #   (ArduCopter SITL opens its spare port, which the bridge reads, only once a client is on SERIAL0.)
     seen = watch_pose(running, window_s=2.0, rate_hz=50.0, timeout_s=60.0)
 
     # Assert
@@ -133,19 +142,52 @@ def test_that_a_fresh_instance_answers_heartbeat_and_streams_a_pose(
         # Its EKF reports a position only once it uses GPS: about 41.6 s of simulated time.
         assert 20.0 <= seen.first_pose_boot_s <= 60.0
 
+    # Test 2: the mocap bridge, 2 s of firmware time at 50 Hz, 2 mm noise, 10 ms latency (the
+    #   defaults), to the stack's mocap port (a plain UDP socket here)
+    frames = bridge_frames(running)
+    # Assert: frames on the firmware's clock at 50 Hz, the grounded vehicle at the origin, level.
+    #   100 at 50 Hz; the bridge stamps each truth sample with the firmware's latest ATTITUDE time, and
+    #   on a busy machine two truth samples can share one stamp, so a frame is skipped (78 and fewer
+    #   seen in CI beside other work): at least half, what the stack's preflight accepts, and the
+    #   frames that come are on the firmware's clock at 50 Hz (their median interval).
+    assert len(frames) >= 50, f"{len(frames)} ATT_POS_MOCAP in 2 s of firmware time"
+    intervals = sorted(b.time_usec - a.time_usec for a, b in itertools.pairwise(frames))
+    assert intervals[len(intervals) // 2] * 1e-6 == pytest.approx(0.02, rel=0.05)
+    for f in frames:
+        assert math.dist((f.x, f.y, f.z), (0.0, 0.0, 0.0)) < 0.02
+        _, x, y, _ = f.q
+        assert math.acos(max(-1.0, 1.0 - 2.0 * (x * x + y * y))) < 0.05  # tilt: body z against world z, rad
 
-@pytest.mark.firmware
-def test_that_stop_ends_the_firmware_and_frees_its_ports(
-    firmware: Firmware, start_firmware_instance: StartFirmware
-) -> None:
-    # Fixture
-    running = start_firmware_instance(firmware)
-    assert running.alive()
-
-    # Test
+    # Test 3
     running.stop()
-
     # Assert: the process is gone and the instance's ports could be taken again
     assert not running.alive()
     busy = [(kind, port) for kind, port in firmware.ports(running.instance) if not port_free(kind, port)]
     assert busy == [], f"still bound after stop: {busy}"
+
+
+def bridge_frames(running: RunningFirmware) -> list[Any]:
+    """``sim-mocap-bridge`` for 2 s of the firmware's time to a UDP socket of this process: its ATT_POS_MOCAP frames."""
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    stack = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stack.bind(("127.0.0.1", 0))
+    stack.settimeout(0.0)
+    port = stack.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(REPO_ROOT), os.environ.get("PYTHONPATH", "")) if p))
+    done = subprocess.run([sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", running.firmware.name,
+                           "--instance", str(running.instance), "--to", f"udpout:127.0.0.1:{port}",
+                           "--duration", "2", "--timeout", "30", "--seed", "3"],
+                          cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=90, check=False)
+    parser = mavlink.MAVLink(None)
+    frames: list[Any] = []
+    while True:
+        try:
+            data = stack.recv(2048)
+        except BlockingIOError:
+            break
+        frames += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "ATT_POS_MOCAP"]
+    stack.close()
+    assert done.returncode == 0, done.stdout + done.stderr
+    return frames
