@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["ConsoleLines", "Forwarded", "stop_mavproxy"]
+__all__ = ["ConsoleLines", "Forwarded", "queued_mocap_frames", "stop_mavproxy"]
 
 
 class ConsoleLines:
@@ -114,3 +114,17 @@ class Forwarded:
         self._thread.join(timeout=5)
         self._sock.close()
         return self.states
+
+
+def queued_mocap_frames(sock: socket.socket) -> list[Any]:
+    """Every ATT_POS_MOCAP frame queued in the non-blocking UDP socket ``sock``, which is then closed."""
+    parser = mavlink2.MAVLink(None)
+    frames: list[Any] = []
+    while True:
+        try:
+            data = sock.recv(2048)
+        except BlockingIOError:
+            break
+        frames += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "ATT_POS_MOCAP"]
+    sock.close()
+    return frames

@@ -28,6 +28,7 @@ from tests.firmware.firmware import (
     port_free,
     watch_pose,
 )
+from tests.ground_station import queued_mocap_frames
 
 # --- finding the firmware (no firmware needed) ---------------------------------------------------
 
@@ -168,9 +169,6 @@ def test_that_a_fresh_instance_answers_streams_a_pose_feeds_the_mocap_bridge_and
 
 def bridge_frames(running: RunningFirmware) -> list[Any]:
     """``sim-mocap-bridge`` for 2 s of the firmware's time to a UDP socket of this process: its ATT_POS_MOCAP frames."""
-    os.environ.setdefault("MAVLINK20", "1")
-    from pymavlink.dialects.v20 import common as mavlink
-
     stack = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     stack.bind(("127.0.0.1", 0))
     stack.settimeout(0.0)
@@ -180,14 +178,6 @@ def bridge_frames(running: RunningFirmware) -> list[Any]:
                            "--instance", str(running.instance), "--to", f"udpout:127.0.0.1:{port}",
                            "--duration", "2", "--timeout", "30", "--seed", "3"],
                           cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=90, check=False)
-    parser = mavlink.MAVLink(None)
-    frames: list[Any] = []
-    while True:
-        try:
-            data = stack.recv(2048)
-        except BlockingIOError:
-            break
-        frames += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "ATT_POS_MOCAP"]
-    stack.close()
+    frames = queued_mocap_frames(stack)
     assert done.returncode == 0, done.stdout + done.stderr
     return frames

@@ -26,6 +26,7 @@ from sim_vehicle.mocap_bridge import (
     parse_origin,
     truth_from_message,
 )
+from tests.ground_station import queued_mocap_frames
 
 # PX4 SIH's origin (SIH_LOC_LAT0, SIH_LOC_LON0, SIH_LOC_H0) and ArduPilot SITL's default home.
 SIH = Geodetic(47.3977432, 8.5455942, 489.4)
@@ -237,15 +238,7 @@ def test_that_the_bridge_turns_a_truth_stream_into_mocap_frames_over_udp() -> No
     stats = bridge.run(duration_s=0.5)
 
     # Assert: every frame but the last two (still inside the 20 ms latency), z up 5 mm per 10 ms
-    parser = mavlink.MAVLink(None)
-    frames = []
-    while True:
-        try:
-            data = stack.recv(2048)
-        except BlockingIOError:
-            break
-        frames += [m for m in parser.parse_buffer(data) or [] if m.get_type() == "ATT_POS_MOCAP"]
-    stack.close()
+    frames = queued_mocap_frames(stack)
     for link in (vehicle, out, firmware):
         link.close()
     assert stats.truth_samples == 51

@@ -21,21 +21,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 from flight.errors import ConfigError
 from flight.sweep.executors import SerialExecutor
-from flight.sweep.job import RESULT_COLUMNS, FlightJob, apply_overrides
+from flight.sweep.job import RESULT_COLUMNS, FlightJob
 from tests.flight.sweep.ray_cluster import LocalCluster, start_local_cluster
-
-MISSION = {
-    "name": "short_hover",
-    "vehicle": "nano",
-    "controller": "vehicle",
-    "route": {"waypoints": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]]},
-    "trajectory": {"kind": "quintic", "segment_time_s": 1.0},
-    "hold_s": 1.0,
-}
+from tests.flight.sweep.short_mission import short_hover_job
 
 
 def _ray_or_skip() -> None:
@@ -68,19 +59,12 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
     assert running.pids() == [], "the cluster left processes behind"
 
 
-def _job(folder: Path, key: str, wall_limit_s: float = 60.0, **overrides: Any) -> FlightJob:
-    folder.mkdir(parents=True, exist_ok=True)
-    source = folder / "short_hover.yaml"
-    source.write_text(yaml.safe_dump(MISSION), encoding="utf-8")
-    return FlightJob(key=key, mission=apply_overrides(MISSION, overrides, source), source=str(source),
-                     run_dir=str(folder / "runs" / key), wall_limit_s=wall_limit_s,
-                     params=dict(overrides))
 
 
 def _jobs(folder: Path) -> list[FlightJob]:
-    return [_job(folder, "seed0", **{"emulator.seed": 0}),
-            _job(folder, "seed1", **{"emulator.seed": 1}),
-            _job(folder, "kp6", **{"controller.gains.kp[2]": 6.0})]
+    return [short_hover_job(folder, "seed0", **{"emulator.seed": 0}),
+            short_hover_job(folder, "seed1", **{"emulator.seed": 1}),
+            short_hover_job(folder, "kp6", **{"controller.gains.kp[2]": 6.0})]
 
 
 def _summary(run_dir: Path) -> dict[str, Any]:
@@ -112,7 +96,7 @@ def test_that_ray_gives_the_serial_rows_and_files(cluster: LocalCluster, tmp_pat
     with RayExecutor(cluster.address) as executor:
         workers = executor.workers
         got = {row["key"]: row for row in executor.run([*_jobs(tmp_path / "ray"),
-                                                        _job(tmp_path / "ray", "tiny_limit", wall_limit_s=0.3)])}
+                                                        short_hover_job(tmp_path / "ray", "tiny_limit", wall_limit_s=0.3)])}
     ray_wall_s = time.monotonic() - begin
 
     # Assert
@@ -155,7 +139,7 @@ def test_that_a_hung_task_is_killed_with_its_emulator(cluster: LocalCluster, tmp
     # own limit (SIGALRM) cannot act; the driver kills it at 6 s + 2 s of grace.
     from flight.sweep.ray_executor import RayExecutor
 
-    jobs = [_job(tmp_path, "hung", wall_limit_s=6.0, hold_s=30.0), _job(tmp_path, "after")]
+    jobs = [short_hover_job(tmp_path, "hung", wall_limit_s=6.0, hold_s=30.0), short_hover_job(tmp_path, "after")]
     frozen: list[int] = []
     freezer = threading.Thread(target=_freeze_worker_once_flying, args=(cluster, frozen), daemon=True)
 

@@ -24,20 +24,11 @@ import yaml
 from flight.cli import main
 from flight.errors import ConfigError
 from flight.sweep.executors import LocalPool, SerialExecutor
-from flight.sweep.job import FlightJob, apply_overrides
+from flight.sweep.job import FlightJob
 from flight.sweep.results import read_rows
 from flight.sweep.spec import design, load_spec
 from flight.sweep.sweep import run_sweep
-
-MISSION = {
-    "name": "short_hover",
-    "vehicle": "nano",
-    "controller": "vehicle",
-    "route": {"waypoints": [[0.0, 0.0, 0.0], [0.0, 0.0, 0.5]]},
-    "trajectory": {"kind": "quintic", "segment_time_s": 1.0},
-    "hold_s": 0.3,
-    "land_speed_m_s": 0.5,
-}
+from tests.flight.sweep.short_mission import SHORT_HOVER, short_hover_job
 
 SPEC = """\
 name: tiny
@@ -53,7 +44,7 @@ FLIGHT = Path(sys.executable).with_name("flight")
 
 def _write(folder: Path, spec: str = SPEC, mission: dict[str, Any] | None = None) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "short_hover.yaml").write_text(yaml.safe_dump(mission or MISSION), encoding="utf-8")
+    (folder / "short_hover.yaml").write_text(yaml.safe_dump(mission or SHORT_HOVER), encoding="utf-8")
     path = folder / "spec.yaml"
     path.write_text(spec, encoding="utf-8")
     return path
@@ -189,11 +180,6 @@ def test_that_two_workers_give_the_serial_rows_and_byte_identical_samples(serial
     assert (tmp_path / "out" / "plots" / "error_vs_controller.gains.kp_2.png").stat().st_size > 10_000
 
 
-def _job(tmp_path: Path, key: str, wall_limit_s: float = 60.0, **overrides: Any) -> FlightJob:
-    source = tmp_path / "short_hover.yaml"
-    source.write_text(yaml.safe_dump(MISSION), encoding="utf-8")
-    return FlightJob(key=key, mission=apply_overrides(MISSION, overrides, source), source=str(source),
-                     run_dir=str(tmp_path / "runs" / key), wall_limit_s=wall_limit_s)
 
 
 def _signal_worker_once_flying(samples: Path, signum: int, sent: list[int]) -> None:
@@ -220,10 +206,10 @@ def test_that_invalid_timed_out_crashed_and_hung_flights_are_rows_and_the_sweep_
     # below what the flight needs (the worker's own SIGALRM ends it); a worker killed
     # mid-flight; a worker frozen mid-flight (SIGSTOP: only the pool's kill ends it);
     # good flights between.
-    jobs = [_job(tmp_path, "invalid", **{"trajectory.segment_time_s": 0.2, "route.waypoints[1][2]": 1.9}),
-            _job(tmp_path, "slow", wall_limit_s=0.5), _job(tmp_path, "good"),
-            _job(tmp_path, "killed", hold_s=30.0), _job(tmp_path, "hung", wall_limit_s=5.0, hold_s=30.0),
-            _job(tmp_path, "after")]
+    jobs = [short_hover_job(tmp_path, "invalid", **{"trajectory.segment_time_s": 0.2, "route.waypoints[1][2]": 1.9}),
+            short_hover_job(tmp_path, "slow", wall_limit_s=0.5), short_hover_job(tmp_path, "good"),
+            short_hover_job(tmp_path, "killed", hold_s=30.0), short_hover_job(tmp_path, "hung", wall_limit_s=5.0, hold_s=30.0),
+            short_hover_job(tmp_path, "after")]
     killed: list[int] = []
     stopped: list[int] = []
 
