@@ -56,7 +56,7 @@ def _fly(executor: Executor, jobs: list[FlightJob]) -> tuple[float, list[dict[st
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
-    parser.add_argument("--flights", type=int, default=10, help="hovers per configuration")
+    parser.add_argument("--flights", type=int, default=24, help="hovers per configuration (with fewer, each worker's first flight, which pays its imports, weighs too much)")
     n = parser.parse_args().flights
     if len(os.sched_getaffinity(0)) < 2:
         print("bench_sweep: needs two cores", file=sys.stderr)
