@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from tests.e2e.test_real_vehicle import _mavproxy_script
 from tests.firmware.conftest import StartFirmware
@@ -40,6 +41,7 @@ from tests.ground_station import ConsoleLines, Forwarded, stop_mavproxy
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
 MISSION = REPO_ROOT / "missions" / "hover.yaml"
+WATCHED_HOLD_S = 5.0  # the seed's hover with a 5 s hold (not 30 s): what is watched is the whole flight's phases
 SEED_HOVER = (0.0649, 0.0691, 0.0879)  # the seed's Table I row, average x / y / z position error, m
 OFFBOARD_MODE = {"px4": 6 << 16, "ardupilot": 20}  # HEARTBEAT.custom_mode: PX4 OFFBOARD, ArduCopter GUIDED_NOGPS
 INSTANCES_ENV = "FLIGHT_FIRMWARE_INSTANCES"
@@ -88,14 +90,14 @@ def _tcp_client_on(port: int) -> bool:
 class _Flight:
     """The harness's ``fly`` in a thread, so that MAVProxy can be started beside it."""
 
-    def __init__(self, running: RunningFirmware, run_dir: Path, timeout_s: float) -> None:
+    def __init__(self, running: RunningFirmware, mission: Path, run_dir: Path, timeout_s: float) -> None:
         self.result: FlightRun | None = None
         self.timeout_s = timeout_s
-        self._thread = threading.Thread(target=self._run, args=(running, run_dir), daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(running, mission, run_dir), daemon=True)
         self._thread.start()
 
-    def _run(self, running: RunningFirmware, run_dir: Path) -> None:
-        self.result = fly(running, MISSION, run_dir, timeout_s=self.timeout_s, extra_args=["--pose-source", "autopilot"])
+    def _run(self, running: RunningFirmware, mission: Path, run_dir: Path) -> None:
+        self.result = fly(running, mission, run_dir, timeout_s=self.timeout_s, extra_args=["--pose-source", "autopilot"])
 
     def alive(self) -> bool:
         return self._thread.is_alive()
@@ -114,7 +116,10 @@ def test_that_mavproxy_on_the_gcs_link_watches_a_flight_on_fresh_firmware(
     running = start_firmware_instance(firmware, speed=2.0 if firmware.name == "px4" else None)
     forwarded = Forwarded(running.system_id)
     ready_s = 10.0 if firmware.name == "px4" else 50.0
-    timeout_s = 15.0 + 2.0 * (ready_s + 36.0 + 30.0) / running.speed
+    timeout_s = 15.0 + 2.0 * (ready_s + 11.0 + 30.0) / running.speed
+    mission = tmp_path / "hover_short.yaml"
+    mission.write_text(yaml.safe_dump({**yaml.safe_load(MISSION.read_text(encoding="utf-8")), "hold_s": WATCHED_HOLD_S}),
+                       encoding="utf-8")
     def start_mavproxy() -> tuple[subprocess.Popen[str], ConsoleLines]:
         proc = subprocess.Popen(
             [sys.executable, _mavproxy_script(), f"--master={_gcs_master(running)}",
@@ -129,10 +134,10 @@ def test_that_mavproxy_on_the_gcs_link_watches_a_flight_on_fresh_firmware(
             # PX4's GCS link is there from the start: MAVProxy first, as a user's ground station would be.
             proc, console = start_mavproxy()
             console.wait_for(rf"Detected vehicle {running.system_id}:1", 30.0, "MAVProxy never saw PX4")
-            flight = _Flight(running, tmp_path / "run", timeout_s)
+            flight = _Flight(running, mission, tmp_path / "run", timeout_s)
         else:
             # ArduCopter opens SERIAL1 only once SERIAL0 has a client: the stack first.
-            flight = _Flight(running, tmp_path / "run", timeout_s)
+            flight = _Flight(running, mission, tmp_path / "run", timeout_s)
             deadline = time.monotonic() + 30.0
             while not _tcp_client_on(5760 + 10 * running.instance):
                 assert time.monotonic() < deadline and flight.alive(), "the stack never connected to SERIAL0 within 30 s"
@@ -178,7 +183,7 @@ def test_that_a_ground_station_going_away_under_fs_gcs_enable_takes_the_vehicle_
     # Fixture: ArduCopter with its GCS failsafe on; MAVProxy (system 255, MAV_GCS_SYSID) on SERIAL1.
     running = start_firmware_instance(firmware, extra_args=["--param", "FS_GCS_ENABLE=1"])
     timeout_s = 15.0 + 2.0 * (50.0 + 36.0 + 30.0) / running.speed
-    flight = _Flight(running, tmp_path / "run", timeout_s)
+    flight = _Flight(running, MISSION, tmp_path / "run", timeout_s)
     deadline = time.monotonic() + 30.0
     while not _tcp_client_on(5760 + 10 * running.instance):
         assert time.monotonic() < deadline and flight.alive(), "the stack never connected to SERIAL0 within 30 s"
