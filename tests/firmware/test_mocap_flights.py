@@ -67,16 +67,17 @@ MARGIN_S = 30.0  # take-off ramp, landing, the landing detectors, disarm
 # stack's pose-loss failsafe (0.5 s) fired in two of six flights at 10x.
 SPEED = {"px4": 5.0, "ardupilot": 5.0}
 
-# Measured on this machine (figures in the reasons): PX4 SIH's angle loop (MC_ROLL_P 4) lags the
-# sharp corners and holds a hover only to 2-3 cm with the px4_sih profile's gains; ArduCopter SITL
-# meets every target. The test asserts completion, landing and vision fusion first.
-_PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5 (px4_sih profile, bias compensation)"
+# Measured on this machine (figures in the reasons, before and after the px4_sih profile's drag
+# compensation): PX4 SIH holds a hover only to about 2 cm, and with mocap its x errors on the turning
+# missions are twice its y errors (not yet understood); ArduCopter SITL meets every target. The test
+# asserts completion, landing and vision fusion first.
+_PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5 (px4_sih profile)"
 KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("px4", "hover"): _PX4 + ": 2.7 / 2.2 / 0.5 cm (target 2 cm)",
-    ("px4", "trajectory1"): _PX4 + ": 8.0 / 7.7 / 0.9 cm (seed 5.7 / 4.9 / 2.0 cm)",
-    ("px4", "trajectory2"): _PX4 + ": x 2.1-4.4 cm over three runs (seed 3.8 / 5.5 / 5.8 cm)",
-    ("px4", "trajectory3_helix_slow"): _PX4 + ": 1.9 / 2.5 / 0.2 cm (target 2 cm)",
-    ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 2.4 / 7.2 / 0.7 cm (seed 1.5 / 4.4 / 5.6 cm)",
+    ("px4", "hover"): _PX4 + ": 2.7 / 2.2 / 0.5, then 2.0 / 2.1 / 0.2 cm (target 2 cm)",
+    ("px4", "trajectory1"): _PX4 + ": 8.0 / 7.7 / 0.9, then 3.5 / 3.3 / 1.0 cm (seed 5.7 / 4.9 / 2.0 cm)",
+    ("px4", "trajectory2"): _PX4 + ": x 2.1-4.4, then 4.5 cm (seed 3.8 / 5.5 / 5.8 cm)",
+    ("px4", "trajectory3_helix_slow"): _PX4 + ": 1.9 / 2.5 / 0.2, then 4.0 / 2.0 / 0.1 cm (target 2 cm)",
+    ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 2.4 / 7.2 / 0.7, then 4.6 / 2.4 / 0.5 cm (seed 1.5 / 4.4 / 5.6 cm)",
 }
 
 # Outcomes seen on firmware that are not the tracking's: the test stops there as an expected
