@@ -85,14 +85,16 @@ def test_that_mavproxy_on_the_gcs_link_watches_a_whole_flight(
     #   to 14550; MAVProxy up and seeing the vehicle (and fetching its parameters) before the flight.
     gcs_port = _free_udp_port()
     forwarded = Forwarded()
-    with emulator("--gcs-to", f"127.0.0.1:{gcs_port}") as (address, out):
+    # Real time at twice the wall's pace (emulator and flight alike): every phase as a user's flight
+    # has them, in half the wall time.
+    with emulator("--gcs-to", f"127.0.0.1:{gcs_port}", "--speed", "2") as (address, out):
         proc, console = mavproxy(f"udpin:127.0.0.1:{gcs_port}", forwarded.port)
         console.wait_for(r"Detected vehicle 1:1", 30.0, "MAVProxy never saw the vehicle")
         console.wait_for(r"Received \d+ parameters", 30.0, "MAVProxy's parameter fetch was never answered")
 
         # Test: the stack flies the vehicle through the vehicle port, MAVProxy watching.
         flight = subprocess.run([sys.executable, "-m", "flight", "fly", str(mission_file()), "--connect", address,
-                                 "--run-dir", str(tmp_path / "run")],
+                                 "--speed", "2", "--run-dir", str(tmp_path / "run")],
                                 check=False, capture_output=True, text=True, timeout=60)
         console.wait_for(r"\bDISARMED\b", 10.0, "MAVProxy never saw the vehicle disarm")
         stop_mavproxy(proc)

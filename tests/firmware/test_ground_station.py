@@ -109,6 +109,11 @@ class _Flight:
         return self.result
 
 
+# ArduCopter only (its GCS link opens after SERIAL0's client, and MAVProxy becomes its GCS). PX4's
+# variant passed (26-42 s at its 2x speed-up) and was dropped for CI's time budget: PX4's GCS link
+# is watched through a flight and a crash in tests/firmware/test_crash.py, and MAVProxy watches the
+# emulator's in tests/e2e/test_ground_station.py.
+@pytest.mark.parametrize("firmware", ["ardupilot"], indirect=True)
 def test_that_mavproxy_on_the_gcs_link_watches_a_flight_on_fresh_firmware(
     firmware: Any, start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:

@@ -333,7 +333,8 @@ def test_that_a_real_time_hover_flies_through_the_proxy_at_10_percent_loss(tmp_p
     data["hold_s"] = 5.0
     mission = tmp_path / "hover_short.yaml"
     mission.write_text(yaml.safe_dump(data), encoding="utf-8")
-    emulator = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--listen", "127.0.0.1:0"],
+    # Real time at twice the wall's pace, emulator and flight alike (the proxy's faults here are loss only).
+    emulator = subprocess.Popen([sys.executable, "-m", "sim_vehicle", "--listen", "127.0.0.1:0", "--speed", "2"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert emulator.stdout is not None
@@ -345,7 +346,7 @@ def test_that_a_real_time_hover_flies_through_the_proxy_at_10_percent_loss(tmp_p
             # Test
             run_dir = tmp_path / "run"
             result = subprocess.run([sys.executable, "-m", "flight", "fly", str(mission), "--connect",
-                                     f"udpout:{host}:{port}", "--run-dir", str(run_dir)],
+                                     f"udpout:{host}:{port}", "--speed", "2", "--run-dir", str(run_dir)],
                                     check=False, capture_output=True, text=True, timeout=90)
             _, out, _ = stop(proc)
     finally:
