@@ -43,7 +43,7 @@ from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runlog import read_samples
 from flight.runner import Handoff, RunOptions, fly
 
-__all__ = ["RESULT_COLUMNS", "FlightJob", "apply_overrides", "run_job"]
+__all__ = ["RESULT_COLUMNS", "FlightJob", "apply_overrides", "expand_controller", "get_path", "run_job"]
 
 RESULT_COLUMNS = (
     "key", "status", "reason", "outcome", "mission", "wall_time_s", "flight_time_s",
@@ -111,12 +111,13 @@ def apply_overrides(doc: Mapping[str, Any], overrides: Mapping[str, Any], source
     out = copy.deepcopy(dict(doc))
     for path, value in overrides.items():
         if path.split(".", 1)[0].startswith("controller") and path != "controller":
-            _expand_controller(out, source)
+            expand_controller(out, source)
         _set(out, path, copy.deepcopy(value), str(source))
     return out
 
 
-def _expand_controller(doc: dict[str, Any], source: Path) -> None:
+def expand_controller(doc: dict[str, Any], source: Path) -> None:
+    """Write out ``controller: vehicle`` (the profile's controller) and a gains preset in ``doc``, in place."""
     controller = doc.get("controller", {})
     if controller == "vehicle":
         profile = load_vehicle(str(doc.get("vehicle", "nano")), relative_to=source.parent)
@@ -131,7 +132,8 @@ def _expand_controller(doc: dict[str, Any], source: Path) -> None:
     doc["controller"] = controller
 
 
-def _set(doc: dict[str, Any], path: str, value: Any, source: str) -> None:
+def _steps(path: str, source: str) -> list[str | int]:
+    """``controller.gains.kp[0]`` as ``["controller", "gains", "kp", 0]``."""
     steps: list[str | int] = []
     for part in path.split("."):
         m = _STEP.fullmatch(part)
@@ -139,6 +141,28 @@ def _set(doc: dict[str, Any], path: str, value: Any, source: str) -> None:
             raise ConfigError(source, path, f"'{part}' is not a field name", "write a dotted path such as controller.gains.kp[0]")
         steps.append(m.group(1))
         steps.extend(int(i) for i in re.findall(r"\[(\d+)\]", m.group(2)))
+    return steps
+
+
+def get_path(doc: Mapping[str, Any], path: str) -> Any:
+    """The value at a dotted path (``controller.gains.kp[0]``) of a document, ``None`` where absent."""
+    try:
+        steps = _steps(path, "")
+    except ConfigError:
+        return None
+    node: Any = doc
+    for step in steps:
+        if isinstance(step, int):
+            if not isinstance(node, list) or step >= len(node):
+                return None
+        elif not isinstance(node, Mapping) or step not in node:
+            return None
+        node = node[step]
+    return node
+
+
+def _set(doc: dict[str, Any], path: str, value: Any, source: str) -> None:
+    steps = _steps(path, source)
     node: Any = doc
     for here, nxt in itertools.pairwise(steps):
         if isinstance(here, int):

@@ -34,7 +34,7 @@ import yaml
 from flight.errors import ConfigError
 from flight.files import load_vehicle
 from flight.mission import mission_from_mapping
-from flight.sweep.job import _expand_controller, apply_overrides
+from flight.sweep.job import apply_overrides, expand_controller, get_path
 
 __all__ = ["SAMPLERS", "ParamSpec", "TuneSpec", "get_path", "load_tune_spec"]
 
@@ -227,25 +227,10 @@ def _document(src: str, mission: Path, fixed: Mapping[str, Any]) -> dict[str, An
         raise ConfigError(src, f"set.{exc.field}", f"{mission.name}: {exc.problem}", exc.fix) from exc
 
 
-def get_path(doc: Mapping[str, Any], path: str) -> Any:
-    """The value at a dotted path (``controller.gains.kp[0]``) of a document, ``None`` where absent."""
-    node: Any = doc
-    for part in path.split("."):
-        name, _, rest = part.partition("[")
-        if not isinstance(node, Mapping) or name not in node:
-            return None
-        node = node[name]
-        for index in filter(None, rest.replace("]", "").split("[")):
-            if not isinstance(node, list) or int(index) >= len(node):
-                return None
-            node = node[int(index)]
-    return node
-
-
 def expanded(doc: Mapping[str, Any], source: Path) -> dict[str, Any]:
     """A copy of ``doc`` with ``controller: vehicle`` and a gains preset written out."""
     out = apply_overrides(doc, {}, source)
-    _expand_controller(out, source)
+    expand_controller(out, source)
     return out
 
 
