@@ -132,7 +132,21 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
     trajectory, waypoints, repairs = _fit(mission, waypoints, times, grid, path)
     if grid is not None:
         _check_vertical_legs(src, grid, waypoints, planned=route is not None)
+    _check_excitation(mission, trajectory.duration_s)
     return FlightPlan(trajectory, waypoints, world, route, grid, repairs, time.perf_counter() - started)
+
+
+def _check_excitation(mission: Mission, duration_s: float) -> None:
+    """An identification step must be over before the vehicle lands."""
+    excitation = mission.excitation
+    if excitation is None:
+        return
+    end = duration_s + mission.hold_s
+    if excitation.end_s > end:
+        raise ConfigError(str(mission.source), "excitation.start_s",
+                          f"the step ends at {excitation.end_s:g} s of the mission, after it lands at {end:g} s "
+                          f"(trajectory {duration_s:g} s + hold_s {mission.hold_s:g} s)",
+                          f"start it by {end - (excitation.end_s - excitation.start_s):g} s or raise hold_s")
 
 
 # A finer grid than this takes more memory and time than a flight is worth (about 0.3 GB to search).

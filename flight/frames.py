@@ -34,6 +34,7 @@ __all__ = [
     "quaternion_multiply",
     "quaternion_ned_frd_to_enu_flu",
     "quaternion_normalize",
+    "roll_pitch",
     "rotate_vector",
     "rotation_matrix",
     "wrap_angle",
@@ -130,6 +131,13 @@ def euler_from_quaternion(q: Quaternion) -> Vector3:
     pitch = math.asin(max(-1.0, min(1.0, s)))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return (roll, pitch, yaw)
+
+
+def roll_pitch(q: Quaternion) -> tuple[float, float]:
+    """Roll and pitch (Z-Y-X) of a unit quaternion, radians: :func:`euler_from_quaternion` without the yaw."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    return roll, math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
 
 
 def rotation_matrix(q: Quaternion) -> tuple[Vector3, Vector3, Vector3]:

@@ -35,6 +35,11 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
     hold_s: 2.0                   # hold the last waypoint before landing
     land_speed_m_s: 0.3
     pose_timeout_s: 0.5           # coast on prediction this long, then fail safe
+    excitation:                   # optional identification input (flight/excitation.py)
+      kind: roll_step             # roll_step (amplitude_deg, doublet) | climb_step (amplitude_m)
+      start_s: 4.0                # mission time of the step
+      duration_s: 0.8
+      amplitude_deg: 6.0
     emulator:                     # only used when flight starts the bundled emulator
       seed: 0
       true_mass_kg: null          # the vehicle's real mass, if unlike the profile's
@@ -64,6 +69,7 @@ from flight.control.controllers import (
     IntegralGains,
 )
 from flight.errors import ConfigError
+from flight.excitation import ExcitationSpec, excitation_from_mapping
 from flight.faults import FaultSpec, faults_from_mapping
 from flight.files import load_vehicle
 from flight.frames import Vector3
@@ -182,6 +188,7 @@ class Mission:
     pose_timeout_s: float
     emulator: EmulatorSpec
     raw: Mapping[str, Any]
+    excitation: ExcitationSpec | None = None
 
     def with_vehicle(self, vehicle: VehicleProfile, ref: str) -> Mission:
         """The same mission flown on another airframe (``--vehicle``), with its
@@ -278,7 +285,7 @@ def load_mission(path: str | Path) -> Mission:
 
 
 _TOP = {"name", "description", "vehicle", "controller", "route", "filter", "trajectory", "takeoff_speed_m_s",
-        "hold_s", "land_speed_m_s", "pose_timeout_s", "emulator"}
+        "hold_s", "land_speed_m_s", "pose_timeout_s", "emulator", "excitation"}
 
 
 def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: VehicleProfile | None = None) -> Mission:
@@ -320,6 +327,7 @@ def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: Vehicl
         pose_timeout_s=top.number("pose_timeout_s", 0.5, maximum=10.0),  # longer blind coasting is no failsafe
         emulator=emulator,
         raw=data,
+        excitation=excitation_from_mapping(src, data.get("excitation")),
     )
     check_flight_volume(mission)
     return mission

@@ -193,6 +193,10 @@ def rebuild_summary(run_dir: Path) -> dict[str, Any]:
     }
 
 
+_OLDEST_WIDTH = SAMPLE_COLUMNS.index("flags") + 1
+"""Columns of the oldest samples table :func:`read_samples` reads."""
+
+
 def read_samples(path: Path) -> np.ndarray:
     """``samples.csv`` as an ``(N, len(SAMPLE_COLUMNS))`` array; a last line without its newline is dropped.
 
@@ -207,17 +211,20 @@ def read_samples(path: Path) -> np.ndarray:
         raise ConfigError(str(path), "", f"cannot read ({exc.strerror}), and there is no summary.json either",
                           "give a run directory written by 'flight fly'") from exc
     lines = text.split("\n")[:-1]  # the piece after the last newline was cut short, if anything
-    if not lines or lines[0] != _HEADER[:-1]:
+    header = lines[0].split(",") if lines else []
+    # Runs from before the measured roll and pitch were recorded have the first columns only:
+    # those read as they were, the newer columns as NaN.
+    if len(header) < _OLDEST_WIDTH or tuple(header) != SAMPLE_COLUMNS[:len(header)]:
         raise ConfigError(str(path), "header", "is not the samples table's header",
                           "give a run directory written by 'flight fly'")
-    width = len(SAMPLE_COLUMNS)
-    rows = np.zeros((len(lines) - 1, width))
+    width = len(header)
+    rows = np.full((len(lines) - 1, len(SAMPLE_COLUMNS)), np.nan)
     for i, line in enumerate(lines[1:]):
         fields = line.split(",")
         try:
             if len(fields) != width:
                 raise ValueError(f"{len(fields)} values, expected {width}")
-            rows[i] = [float(v) for v in fields]
+            rows[i, :width] = [float(v) for v in fields]
         except ValueError as exc:
             raise ConfigError(str(path), f"line {i + 2}", f"is not a samples row ({exc})",
                               "repair or remove the line; only a last line cut short is dropped on its own") from None

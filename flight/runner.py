@@ -391,6 +391,7 @@ def _fly_over(
         connect_timeout_s=options.connect_timeout_s,
         geofence_margin_m=options.geofence_margin_m,
         min_battery_pct=options.min_battery_pct,
+        excitation=mission.excitation,
     )
     # The run log (a sink) keeps the rows on disk; the flight keeps none, so a long flight's
     # memory stays flat. The samples are read back from the file once it has ended.

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from flight.excitation import ExcitationSpec
+
 __all__ = ["FlightConfig", "SafetyOptions"]
 
 
@@ -58,6 +60,8 @@ class FlightConfig:
     rejected_retry_s: float = 1.0
     countdown_after_s: float = 2.0
     countdown_every_s: float = 5.0
+    excitation: ExcitationSpec | None = None
+    """An identification step on top of the mission (:mod:`flight.excitation`)."""
 
 
 @dataclass(frozen=True, slots=True)

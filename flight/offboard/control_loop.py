@@ -11,6 +11,7 @@ import numpy as np
 
 from flight.control.controllers import AttitudeCommand
 from flight.control.estimation import EstimatedState
+from flight.frames import roll_pitch
 from flight.mavlink.autopilots import climb_rate_thrust
 from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
 from flight.offboard.preflight import (
@@ -100,7 +101,14 @@ class ControlLoop(FlightState):
         if phase is Phase.LAND and self._landing is not None:
             return self._landing.sample(now - self._phase_start)
         t = 0.0 if self._t0 is None else now - self._t0
-        return self._trajectory.sample(t)
+        sample = self._trajectory.sample(t)
+        excitation = self._config.excitation
+        if excitation is not None and self._t0 is not None:
+            dz = excitation.height_offset_m(t)
+            if dz:
+                x, y, z = sample.position_m
+                return dataclasses.replace(sample, position_m=(x, y, z + dz))
+        return sample
 
     def _control(self, now: float, pose_arrived: bool) -> None:
         phase = self.phase
@@ -146,6 +154,15 @@ class ControlLoop(FlightState):
             command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
         else:
             command = self._controller.update(state, reference)
+            excitation = self._config.excitation
+            if excitation is not None and self._t0 is not None:
+                roll = excitation.roll_rad(now - self._t0)
+                if roll is not None:
+                    # The roll step replaces the controller's roll; the thrust grows so that its
+                    # vertical part stays what the controller asked for.
+                    scale = math.cos(command.roll_rad) / math.cos(roll)
+                    command = dataclasses.replace(command, roll_rad=roll, thrust_n=min(
+                        command.thrust_n * scale, self._vehicle.max_thrust_n))
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
             thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, *self._climb_speeds())
@@ -287,6 +304,7 @@ class ControlLoop(FlightState):
             ref.yaw_rad, state.yaw_rad,
             cmd.thrust_n, thrust, cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad,
             state.age_s, float(flags),
+            *roll_pitch(state.attitude),
         )
         if self._keep_samples:
             self._rows.append(row)

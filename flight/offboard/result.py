@@ -91,6 +91,7 @@ SAMPLE_COLUMNS = (
     "yaw_des_rad", "yaw_rad",
     "thrust_n", "thrust_norm", "roll_cmd_rad", "pitch_cmd_rad", "yaw_cmd_rad",
     "pose_age_s", "flags",
+    "roll_rad", "pitch_rad",
 )
 """Columns of the samples table, one row per control tick (ENU, SI)."""
 

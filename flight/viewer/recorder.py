@@ -173,11 +173,15 @@ class FlightRecorder:
 def body_quaternions_xyzw(rows: NDArray[np.float64]) -> NDArray[np.float64]:
     """``(N, 4)`` attitude of the drawn body, ``(x, y, z, w)`` as Rerun orders it.
 
-    ``R = Rz(yaw) Ry(pitch) Rx(roll)`` with the commanded roll and pitch and the
-    measured yaw: :func:`flight.frames.quaternion_from_euler`, for whole arrays
+    ``R = Rz(yaw) Ry(pitch) Rx(roll)`` with the measured roll, pitch and yaw (the
+    commanded roll and pitch for runs recorded without the measured ones): :func:`flight.frames.quaternion_from_euler`, for whole arrays
     (a per-row Python loop would hold the interpreter lock for milliseconds).
     """
-    angles = rows[:, [_COL["yaw_rad"], _COL["pitch_cmd_rad"], _COL["roll_cmd_rad"]]]
+    angles = rows[:, [_COL["yaw_rad"], _COL["pitch_rad"], _COL["roll_rad"]]]
+    # Runs recorded before the measured roll and pitch were kept: draw the commanded ones.
+    old = np.isnan(angles[:, 1]) | np.isnan(angles[:, 2])
+    if old.any():
+        angles[old] = rows[old][:, [_COL["yaw_rad"], _COL["pitch_cmd_rad"], _COL["roll_cmd_rad"]]]
     return np.asarray(Rotation.from_euler("ZYX", angles).as_quat(), dtype=float)
 
 

@@ -38,6 +38,7 @@ def sample_rows(n: int, rate_hz: float = 200.0, pose_every: int = 2) -> np.ndarr
     rows[:, COL["z_m"]] = 1.5
     rows[:, COL["thrust_n"]] = 0.3
     rows[:, COL["roll_cmd_rad"]] = 0.05
+    rows[:, COL["roll_rad"]] = 0.05
     rows[:, COL["yaw_rad"]] = 0.2
     rows[:, COL["pose_age_s"]] = 0.004 + (np.arange(n) % pose_every) / rate_hz
     rows[::7, COL["flags"]] = FLAG_COASTING

@@ -76,12 +76,12 @@ def test_that_the_drawn_attitude_is_frames_quaternion_from_euler() -> None:
     # Fixture
     rng = np.random.default_rng(6)
     rows = np.zeros((50, len(SAMPLE_COLUMNS)))
-    for name, scale in (("roll_cmd_rad", 0.6), ("pitch_cmd_rad", 0.6), ("yaw_rad", 3.1)):
+    for name, scale in (("roll_rad", 0.6), ("pitch_rad", 0.6), ("yaw_rad", 3.1)):
         rows[:, COL[name]] = rng.uniform(-scale, scale, len(rows))
     # Test
     xyzw = body_quaternions_xyzw(rows)
     # Assert
     for row, q in zip(rows, xyzw):
-        w, x, y, z = quaternion_from_euler(row[COL["roll_cmd_rad"]], row[COL["pitch_cmd_rad"]], row[COL["yaw_rad"]])
+        w, x, y, z = quaternion_from_euler(row[COL["roll_rad"]], row[COL["pitch_rad"]], row[COL["yaw_rad"]])
         assert np.allclose(q, [x, y, z, w], atol=1e-12) or np.allclose(q, [-x, -y, -z, -w], atol=1e-12)
 

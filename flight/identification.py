@@ -1,0 +1,96 @@
+"""Step responses read from a flight's samples: rise time and overshoot.
+
+A flight with an ``excitation:`` (:mod:`flight.excitation`) records, every tick, what was asked
+(``roll_cmd_rad``, ``z_des_m``) and what the pose said (``roll_rad``, ``z_m``).
+:func:`step_response` measures one step of such a record the way a control text does:
+
+* the level before the step is the mean of the ``settle_s`` before it;
+* rise time: from 10 % to 90 % of the way from that level to the level asked for;
+* overshoot: how far the response goes past the level asked for, over the step's own window,
+  as a fraction of the step (0 when it never gets there);
+* delay: from the step to 10 %.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["StepResponse", "step_of_samples", "step_response"]
+
+
+@dataclass(frozen=True, slots=True)
+class StepResponse:
+    """One measured step (times in s, levels in the response's unit)."""
+
+    start_s: float
+    before: float
+    target: float
+    rise_time_s: float
+    overshoot: float
+    delay_s: float
+    peak: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"rise_time_s": self.rise_time_s, "overshoot": self.overshoot, "delay_s": self.delay_s,
+                "before": self.before, "target": self.target, "peak": self.peak}
+
+
+def step_response(t: NDArray[np.float64], response: NDArray[np.float64], start_s: float, target: float,
+                  window_s: float, *, settle_s: float = 0.5) -> StepResponse:
+    """Measure a step to ``target`` at ``start_s`` lasting ``window_s`` (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        No samples before the step or inside its window, or the response never reaches 90 %.
+    """
+    before_mask = (t >= start_s - settle_s) & (t < start_s)
+    window = (t >= start_s) & (t < start_s + window_s)
+    if before_mask.sum() < 3 or window.sum() < 5:
+        raise ValueError(f"too few samples around the step at {start_s:g} s "
+                         f"({int(before_mask.sum())} before, {int(window.sum())} in its {window_s:g} s)")
+    before = float(np.mean(response[before_mask]))
+    step = target - before
+    if step == 0.0:
+        raise ValueError("the step asks for the level the response already has")
+    tw, rw = t[window], (response[window] - before) / step
+    t10, t90 = _crossing(tw, rw, 0.1), _crossing(tw, rw, 0.9)
+    if t10 is None or t90 is None:
+        raise ValueError(f"the response to the step at {start_s:g} s never reaches 90 % "
+                         f"(it reaches {100 * float(np.max(rw)):.0f} % in {window_s:g} s)")
+    peak = float(np.max(rw))
+    return StepResponse(start_s=start_s, before=before, target=target, rise_time_s=t90 - t10,
+                        overshoot=max(peak - 1.0, 0.0), delay_s=t10 - start_s, peak=before + peak * step)
+
+
+def _crossing(t: NDArray[np.float64], fraction: NDArray[np.float64], level: float) -> float | None:
+    """First time ``fraction`` reaches ``level``, linearly between samples."""
+    above = np.nonzero(fraction >= level)[0]
+    if len(above) == 0:
+        return None
+    i = int(above[0])
+    if i == 0:
+        return float(t[0])
+    f0, f1 = fraction[i - 1], fraction[i]
+    return float(t[i - 1] + (level - f0) / (f1 - f0) * (t[i] - t[i - 1]))
+
+
+def step_of_samples(samples: NDArray[np.float64], columns: Sequence[str], kind: str, start_s: float,
+                    amplitude: float, duration_s: float) -> StepResponse:
+    """The step of an ``excitation`` of ``kind`` (``roll_step`` or ``climb_step``) in a samples table.
+
+    ``start_s`` and ``duration_s`` are mission times; ``amplitude`` is in radians or metres.
+    """
+    col = {name: i for i, name in enumerate(columns)}
+    t = samples[:, col["mission_t_s"]]
+    if kind == "roll_step":
+        return step_response(t, samples[:, col["roll_rad"]], start_s, amplitude, duration_s)
+    if kind == "climb_step":
+        before = (t >= start_s - 0.5) & (t < start_s)
+        reference = float(np.mean(samples[before, col["z_des_m"]])) if before.any() else float("nan")
+        return step_response(t, samples[:, col["z_m"]], start_s, reference + amplitude, duration_s)
+    raise ValueError(f"unknown step kind {kind!r}")
