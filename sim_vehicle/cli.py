@@ -16,7 +16,9 @@ from flight.files import bundled_vehicle_names, check_number_options, load_vehic
 from flight.mavlink.signing import load_signing_key
 from flight.mavlink.transport import BUSY_POLL_AVAILABLE, UdpTransport, parse_address
 from sim_vehicle.autopilot import AutopilotConfig
+from sim_vehicle.estimate import EstimateErrorConfig
 from sim_vehicle.faults import add_link_options, link_config_from_args
+from sim_vehicle.firmware_models import firmware_model
 from sim_vehicle.mocap import MocapConfig
 from sim_vehicle.physics_kernel import compile_kernels
 from sim_vehicle.server import EmulatorConfig, EmulatorServer, VehicleSim
@@ -142,6 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="autopilot flavour: PX4 (OFFBOARD, normalized thrust) or ArduCopter (GUIDED_NOGPS, "
                              "climb-rate thrust unless GUID_OPTIONS bit 3, GUID_TIMEOUT, the GCS failsafe "
                              "FS_GCS_ENABLE, streams only when asked)")
+    parser.add_argument("--firmware-model", default="auto", choices=["auto", "off"],
+                        help="auto: with --vehicle px4_sih under --autopilot px4, or arducopter_sitl under ardupilot, "
+                             "also emulate what that firmware does beyond its airframe (its estimate's error as "
+                             "LOCAL_POSITION_NED, the thrust it really hovers at, its attitude loop's speed, its "
+                             "estimator start-up; sim_vehicle/firmware_models.py); off: the airframe alone")
     parser.add_argument("--signing-key", default=None, metavar="FILE",
                         help="MAVLink 2 signing: sign everything, reject and count unsigned or wrongly signed packets "
                              "(32 raw bytes, 64 hex digits or a passphrase)")
@@ -250,6 +257,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         # not the true mass's: the offboard side reads it and must still meet --mass.
         nominal_hover = vehicle.hover_thrust
         key = load_signing_key(args.signing_key) if args.signing_key else None
+        model = firmware_model(args.autopilot, vehicle.name) if args.firmware_model == "auto" else None
+        if model is not None:
+            vehicle = model.airframe(vehicle)
+            if model.hover_thrust_param is not None:
+                nominal_hover = model.hover_thrust_param
         if args.mass is not None:
             if not args.mass > 0:
                 raise ConfigError("--mass", "mass", f"must be > 0, got {args.mass}", "give the true mass in kg")
@@ -297,6 +309,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 deny_arming=args.deny_arming,
                 deny_mode=args.deny_mode,
                 estimator_ready_s=args.estimator_delay if args.estimator_delay is not None
+                else model.estimator_ready_s if model is not None and model.estimator_ready_s is not None
                 else (5.0 if args.autopilot == "ardupilot" else 0.0),
                 params=_params(args.param),
             ),
@@ -306,6 +319,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             link_faults=link_config_from_args(args),
             battery_pct=args.battery,
             vehicle_faults=_vehicle_faults(args),
+            estimate=model.estimate if model is not None else EstimateErrorConfig(),
+            control_delay_s=model.control_delay_s if model is not None else 0.0,
             seed=args.seed,
             start_position_m=args.start,
             start_yaw_rad=args.start_yaw,
@@ -351,6 +366,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         gcs = f", GCS link {gcs_host}:{gcs_port} -> {args.gcs_to}"
     print(f"sim-vehicle listening on {bound_host}:{bound_port} ({'lockstep' if args.lockstep else 'real time'}, "
           f"vehicle {vehicle.name}, {vehicle.mass_kg} kg, autopilot {args.autopilot}"
+          f"{', firmware model' if model is not None else ''}"
           f"{', signed' if key else ''}{gcs})", flush=True)
     del mode
     try:

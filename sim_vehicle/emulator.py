@@ -8,6 +8,7 @@ communication period at a time by the server (:mod:`sim_vehicle.server`);
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,10 +17,11 @@ from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor
+from sim_vehicle.estimate import EstimateError, EstimateErrorConfig
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
-from sim_vehicle.vehicle_state import RigidBodyState
+from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
 __all__ = ["GCS_RATES_HZ", "MAX_PEERS", "EmulatorConfig", "EmulatorStats", "VehicleSim"]
 
@@ -85,6 +87,11 @@ class EmulatorConfig:
     battery_pct: int = 95
     vehicle_faults: VehicleFaults = field(default_factory=VehicleFaults)
     """Payloads, gusts and a weak motor (the mocap's faults are in ``mocap``)."""
+    estimate: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
+    """The error of the autopilot's estimate (LOCAL_POSITION_NED, ODOMETRY) against the truth."""
+    control_delay_s: float = 0.0
+    """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
+    (whole ticks): a firmware's sensing, estimation and scheduling delays."""
 
     @property
     def streams(self) -> tuple[tuple[str, float], ...]:
@@ -187,6 +194,9 @@ class VehicleSim:
         flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
         self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
+        self.estimate = EstimateError(config.estimate, config.seed) if config.estimate.active else None
+        self._delay_ticks = round(config.control_delay_s / self._tick_s)
+        self._delayed: deque[AttitudeSetpoint | None] = deque()
         self.tick_index = 0
 
     @property
@@ -197,12 +207,18 @@ class VehicleSim:
     def tick(self) -> None:
         """Advance one communication period: autopilot decides, physics integrates, mocap captures."""
         setpoint = self.autopilot.control(self.time_s, self.state)
+        if self._delay_ticks:
+            delayed = self._delayed
+            delayed.append(setpoint)
+            setpoint = delayed.popleft() if len(delayed) > self._delay_ticks else None
         if self.faults is None:
             self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
         else:
             self.state = self.faults.advance(self.state, setpoint, self.tick_index * self._steps, self._steps)
         self.tick_index += 1
         self.mocap.capture(self.time_s, self.state)
+        if self.estimate is not None:
+            self.estimate.advance(self.time_s, airborne=not self.state.on_ground)
 
     def count_faults(self, stats: EmulatorStats) -> None:
         """Copy what the injected faults did so far (mocap and airframe) into ``stats``."""

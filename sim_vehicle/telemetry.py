@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from flight.frames import enu_to_ned, euler_from_quaternion, quaternion_enu_flu_to_ned_frd
+from flight.frames import Vector3, enu_to_ned, euler_from_quaternion, quaternion_enu_flu_to_ned_frd
 from flight.mavlink.signing import configure_signing
 from sim_vehicle.messages import MessageCodec
 
@@ -185,10 +185,20 @@ class Telemetry:
         # time_boot_ms, q1..q4, rollspeed, pitchspeed, yawspeed, repr_offset_q[4]
         return codec.pack(31, int(t * 1000.0), qw, qx, qy, qz, p, -q, -r, 0.0, 0.0, 0.0, 0.0)
 
-    def _local_position_ned(self, codec: MessageCodec, t: float) -> bytes:
+    def _estimate(self) -> tuple[Vector3, Vector3]:
+        """Position and velocity as the autopilot's estimator reports them (ENU)."""
         s = self._sim.state
-        x, y, z = enu_to_ned(s.position_m)
-        vx, vy, vz = enu_to_ned(s.velocity_m_s)
+        error = self._sim.estimate
+        if error is None:
+            return s.position_m, s.velocity_m_s
+        (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
+        (ex, ey, ez), (ux, uy, uz) = error.position_m, error.velocity_m_s
+        return (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
+
+    def _local_position_ned(self, codec: MessageCodec, t: float) -> bytes:
+        position, velocity = self._estimate()
+        x, y, z = enu_to_ned(position)
+        vx, vy, vz = enu_to_ned(velocity)
         return codec.pack(32, int(t * 1000.0), x, y, z, vx, vy, vz)  # time_boot_ms, x, y, z, vx, vy, vz
 
     def _extended_sys_state(self, codec: MessageCodec, t: float) -> bytes:
@@ -217,8 +227,9 @@ class Telemetry:
 
     def _odometry(self, codec: MessageCodec, t: float) -> bytes:
         s = self._sim.state
-        x, y, z = enu_to_ned(s.position_m)
-        vx, vy, vz = enu_to_ned(s.velocity_m_s)
+        position, velocity = self._estimate()
+        x, y, z = enu_to_ned(position)
+        vx, vy, vz = enu_to_ned(velocity)
         p, q, r = s.angular_velocity_rad_s
         nan_cov = [float("nan")] + [0.0] * 20
         return codec.pack_message(codec.mav.odometry_encode(

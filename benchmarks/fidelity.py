@@ -1,0 +1,315 @@
+"""Does the emulator predict the firmware? The same missions and gains on both, side by side.
+
+For each firmware in ``../shared/firmware`` (PX4 SITL SIH, ArduCopter SITL) and its emulator
+flavour (``sim-vehicle --autopilot px4 --vehicle px4_sih`` / ``ardupilot`` ``arducopter_sitl``,
+with its firmware model, ``sim_vehicle/firmware_models.py``):
+
+* **missions**: every seed mission at its own speed and ``--faster`` times faster, with the
+  autopilot's estimate as pose: Table I (average position error) and Table II (average velocity
+  error) per axis, the firmware's from one flight from a fresh start, the emulator's the mean over
+  ``--seeds`` seeds, and the ratio emulator / firmware of each;
+* **steps**: ``missions/identification/roll_step.yaml`` (on the autopilot's estimate) and
+  ``climb_step.yaml`` (mocap in the loop: the firmware's ground truth through ``sim-mocap-bridge``,
+  so that PX4's estimator wander does not blur the response): rise time and overshoot on both, and
+  a plot of both responses (``OUT/steps_FIRMWARE.png``).
+
+``--record`` writes the firmware's step responses to ``tests/e2e/fidelity_firmware.json``,
+which ``tests/e2e/test_fidelity.py`` pins the emulator to.
+
+    python -m benchmarks.fidelity                      # both firmware, everything (about 20 min)
+    python -m benchmarks.fidelity --only steps --record
+    python -m benchmarks.fidelity --firmware px4 --only missions --seeds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from flight.identification import StepResponse, step_of_samples
+from flight.mission import load_mission
+from flight.offboard.result import SAMPLE_COLUMNS
+from flight.runlog import read_samples
+from tests.firmware.firmware import (
+    FIRMWARE,
+    Firmware,
+    RunningFirmware,
+    find_firmware_dir,
+    fly,
+    start_firmware,
+)
+
+SEED_MISSIONS = ("hover", "go2waypoint", "trajectory1", "trajectory2", "trajectory3_helix_slow", "trajectory4_zigzag_quintic")
+STEPS = {"roll_step": "estimate", "climb_step": "mocap"}
+"""Each step and the pose it is flown on: the roll against the autopilot's own attitude estimate
+(what its attitude loop holds, accurate on both firmware), the climb with mocap in the loop (PX4's
+GNSS-aided height wanders by 7 cm, which blurs a 0.5 m step)."""
+RECORD = REPO / "tests" / "e2e" / "fidelity_firmware.json"
+INSTANCES = {"px4": 7, "ardupilot": 7}
+
+
+def faster(raw: dict[str, Any], factor: float) -> dict[str, Any]:
+    """The mission flown ``factor`` times faster: its trajectory's times divided, or speed multiplied."""
+    out = dict(raw)
+    trajectory = dict(out.get("trajectory") or {})
+    if "segment_time_s" in trajectory:
+        trajectory["segment_time_s"] = trajectory["segment_time_s"] / factor
+    elif "segment_times_s" in trajectory:
+        trajectory["segment_times_s"] = [t / factor for t in trajectory["segment_times_s"]]
+    else:
+        trajectory["speed_m_s"] = trajectory.get("speed_m_s", 0.5) * factor
+    out["trajectory"] = trajectory
+    return out
+
+
+def variant(name: str, factor: float, seed: int, folder: Path) -> Path:
+    """A mission file: ``missions/NAME.yaml`` at ``factor`` of its speed with emulator seed ``seed``."""
+    source = REPO / "missions" / (f"{name}.yaml" if name in SEED_MISSIONS else f"identification/{name}.yaml")
+    raw = yaml.safe_load(source.read_text(encoding="utf-8"))
+    raw = faster(raw, factor) if factor != 1.0 else raw
+    raw["name"] = name
+    emulator = dict(raw.get("emulator") or {})
+    emulator["seed"] = seed
+    raw["emulator"] = emulator
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}-x{factor:g}-s{seed}.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    load_mission(path)  # refuse a variant the stack would refuse, before anything flies
+    return path
+
+
+def _fly_emulator(firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
+    args = [sys.executable, "-m", "flight", "fly", str(mission), "--vehicle", firmware.vehicle, "--autopilot",
+            firmware.name, "--speed", "max", "--run-dir", str(run_dir)]
+    if pose == "estimate":
+        args += ["--pose-source", "autopilot"]
+    subprocess.run(args, cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   timeout=600, check=False)
+    return _summary(run_dir)
+
+
+def _summary(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        loaded: dict[str, Any] = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    return loaded if loaded.get("outcome") == "COMPLETED" else None
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def _bridge(running: RunningFirmware, port: int, log: Path) -> Iterator[None]:
+    """``sim-mocap-bridge``: the firmware's truth, with the missions' mocap model, to ``port``."""
+    args = [sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", running.firmware.name, "--instance",
+            str(running.instance), "--to", f"udpout:127.0.0.1:{port}", "--rate", "100", "--noise", "0.002",
+            "--attitude-noise", "0.002", "--latency", "0.01", "--timeout", "300"]
+    with log.open("wb") as out:
+        proc = subprocess.Popen(args, cwd=REPO, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    try:
+        yield
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if proc.poll() is not None:
+                break
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(5)
+
+
+def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
+    """One flight from a fresh firmware start; None if it did not complete."""
+    running = start_firmware(firmware_dir, firmware, INSTANCES[firmware.name])
+    try:
+        timeout = 400.0
+        if pose == "estimate":
+            fly(running, mission, run_dir, timeout_s=timeout, extra_args=["--pose-source", "autopilot"])
+        else:
+            port = _free_udp_port()
+            with _bridge(running, port, run_dir.parent / f"{run_dir.name}.bridge.log"):
+                fly(running, mission, run_dir, timeout_s=timeout, extra_args=["--pose-source", f"mocap:udpin:127.0.0.1:{port}"])
+    finally:
+        running.stop()
+    return _summary(run_dir)
+
+
+def _errors(summary: dict[str, Any]) -> tuple[list[float], list[float]]:
+    return ([100.0 * v for v in summary["position_error"]["average"]],
+            [100.0 * v for v in summary["velocity_error"]["average"]])
+
+
+def _triple(values: Sequence[float], digits: int = 2) -> str:
+    return " / ".join(f"{v:.{digits}f}" for v in values)
+
+
+def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, factors: Sequence[float]) -> list[dict[str, Any]]:
+    """Table I/II of every seed mission at each speed factor, on the firmware and its flavour."""
+    rows: list[dict[str, Any]] = []
+    plan = [(name, factor) for factor in factors for name in SEED_MISSIONS]
+    emulated: dict[tuple[str, float], list[dict[str, Any] | None]] = {}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for name, factor in plan:
+            paths = [variant(name, factor, seed, out / "missions") for seed in range(seeds)]
+            emulated[(name, factor)] = list(pool.map(
+                lambda p: _fly_emulator(firmware, p, out / "emulator" / firmware.name / p.stem, "estimate"), paths))
+    for name, factor in plan:
+        path = variant(name, factor, 0, out / "missions")
+        real = _fly_firmware(firmware_dir, firmware, path, out / "firmware" / firmware.name / path.stem, "estimate")
+        ok = [s for s in emulated[(name, factor)] if s is not None]
+        row: dict[str, Any] = {"firmware": firmware.name, "mission": name, "speed": factor,
+                               "emulator_flights": f"{len(ok)}/{seeds}"}
+        if real is not None and ok:
+            pos_f, vel_f = _errors(real)
+            pos_e = list(np.mean([_errors(s)[0] for s in ok], axis=0))
+            vel_e = list(np.mean([_errors(s)[1] for s in ok], axis=0))
+            row.update(position_firmware=pos_f, position_emulator=pos_e, velocity_firmware=vel_f, velocity_emulator=vel_e,
+                       position_ratio=[e / f for e, f in zip(pos_e, pos_f, strict=True)],
+                       velocity_ratio=[e / f for e, f in zip(vel_e, vel_f, strict=True)])
+        else:
+            row["failed"] = "firmware" if real is None else "emulator"
+        rows.append(row)
+        _print_mission(row)
+    return rows
+
+
+def _print_mission(row: dict[str, Any]) -> None:
+    head = f"{row['firmware']:9s} {row['mission']:27s} x{row['speed']:<4g}"
+    if "failed" in row:
+        print(f"{head} the {row['failed']} flight did not complete", flush=True)
+        return
+    print(f"{head} position cm: firmware {_triple(row['position_firmware'])}  emulator {_triple(row['position_emulator'])}"
+          f"  ratio {_triple(row['position_ratio'])} | velocity cm/s: firmware {_triple(row['velocity_firmware'], 1)}"
+          f"  emulator {_triple(row['velocity_emulator'], 1)}  ratio {_triple(row['velocity_ratio'])}", flush=True)
+
+
+def measure_step(run_dir: Path, mission: Path) -> tuple[StepResponse, np.ndarray]:
+    """The step of ``mission``'s excitation in ``run_dir``, and the rows ``(t, asked, response)`` around it."""
+    spec = load_mission(mission).excitation
+    assert spec is not None
+    samples = read_samples(run_dir / "samples.csv")
+    response = step_of_samples(samples, SAMPLE_COLUMNS, spec.kind, spec.start_s, spec.amplitude, spec.duration_s)
+    col = {n: i for i, n in enumerate(SAMPLE_COLUMNS)}
+    t = samples[:, col["mission_t_s"]]
+    near = (t >= spec.start_s - 0.5) & (t <= spec.end_s + 1.0)
+    asked, got = ("roll_cmd_rad", "roll_rad") if spec.kind == "roll_step" else ("z_des_m", "z_m")
+    return response, np.column_stack([t[near] - spec.start_s, samples[near, col[asked]], samples[near, col[got]]])
+
+
+def steps(firmware_dir: Path, firmware: Firmware, out: Path) -> dict[str, Any]:
+    """Roll and climb steps, mocap in the loop, on the firmware and its flavour."""
+    result: dict[str, Any] = {}
+    traces: dict[str, dict[str, np.ndarray]] = {}
+    for name, pose in STEPS.items():
+        path = variant(name, 1.0, 0, out / "missions")
+        emu_dir = out / "emulator" / firmware.name / f"{name}-{pose}"
+        fw_dir = out / "firmware" / firmware.name / f"{name}-{pose}"
+        _fly_emulator(firmware, path, emu_dir, pose)
+        _fly_firmware(firmware_dir, firmware, path, fw_dir, pose)
+        try:
+            emu, emu_trace = measure_step(emu_dir, path)
+            real, real_trace = measure_step(fw_dir, path)
+        except (ValueError, OSError) as exc:  # a flight that failed has no step to measure
+            print(f"{firmware.name:9s} {name}: cannot measure ({exc})", flush=True)
+            continue
+        traces[name] = {"firmware": real_trace, "emulator": emu_trace}
+        result[name] = {"firmware": real.as_dict(), "emulator": emu.as_dict()}
+        print(f"{firmware.name:9s} {name:11s} rise time s: firmware {real.rise_time_s:.3f} emulator {emu.rise_time_s:.3f} "
+              f"(x{emu.rise_time_s / real.rise_time_s:.2f}); overshoot %: firmware {100 * real.overshoot:.1f} "
+              f"emulator {100 * emu.overshoot:.1f}; delay s: firmware {real.delay_s:.3f} emulator {emu.delay_s:.3f}",
+              flush=True)
+    _plot_steps(firmware, traces, out / f"steps_{firmware.name}.png")
+    return result
+
+
+def _plot_steps(firmware: Firmware, traces: dict[str, dict[str, np.ndarray]], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("(no plot: pip install '.[sweep]' for matplotlib)", flush=True)
+        return
+    if not traces:
+        return
+    fig, axes = plt.subplots(1, len(traces), figsize=(5.5 * len(traces), 3.6))
+    for ax, (name, by) in zip(np.atleast_1d(axes), traces.items(), strict=True):
+        scale, unit = (180.0 / math.pi, "deg") if name == "roll_step" else (1.0, "m")
+        ax.plot(by["firmware"][:, 0], by["firmware"][:, 1] * scale, "k--", lw=1, label="asked")
+        ax.plot(by["firmware"][:, 0], by["firmware"][:, 2] * scale, lw=1.5, label="firmware")
+        ax.plot(by["emulator"][:, 0], by["emulator"][:, 2] * scale, lw=1.5, label="emulator")
+        ax.set_title(f"{firmware.name}: {name.replace('_', ' ')}")
+        ax.set_xlabel("time from the step, s")
+        ax.set_ylabel(f"{'roll' if name == 'roll_step' else 'height'}, {unit}")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"plot: {path}", flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--firmware", default="px4,ardupilot", help="comma-separated: px4, ardupilot")
+    parser.add_argument("--only", choices=["missions", "steps"], default=None)
+    parser.add_argument("--seeds", type=int, default=5, help="emulator flights per mission (mean)")
+    parser.add_argument("--faster", type=float, default=1.5, help="the second speed, as a factor of the mission's")
+    parser.add_argument("--out", type=Path, default=REPO / "logs" / "fidelity")
+    parser.add_argument("--record", action="store_true", help=f"write the firmware's step responses to {RECORD.relative_to(REPO)}")
+    args = parser.parse_args(argv)
+    firmware_dir, reason = find_firmware_dir()
+    if firmware_dir is None:
+        print(f"fidelity: no firmware: {reason}", file=sys.stderr)
+        return 2
+    started = time.monotonic()
+    report: dict[str, Any] = {"missions": [], "steps": {}}
+    for name in args.firmware.split(","):
+        firmware = FIRMWARE[name.strip()]
+        if args.only in (None, "steps"):
+            report["steps"][firmware.name] = steps(firmware_dir, firmware, args.out)
+        if args.only in (None, "missions"):
+            report["missions"] += missions(firmware_dir, firmware, args.out, args.seeds, (1.0, args.faster))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "fidelity.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
+    rows = [r for r in report["missions"] if "failed" not in r]
+    if rows:
+        worst = max(max(max(r["position_ratio"]), 1.0 / min(r["position_ratio"])) for r in rows)
+        within = sum(all(1 / 1.5 <= q <= 1.5 for q in r["position_ratio"]) for r in rows)
+        print(f"\nposition error within 1.5x on every axis: {within} of {len(rows)} mission rows; worst factor {worst:.2f}")
+    if args.record and report["steps"]:
+        recorded = {fw: {step: values["firmware"] for step, values in by.items()} for fw, by in report["steps"].items()}
+        previous = json.loads(RECORD.read_text(encoding="utf-8")) if RECORD.is_file() else {}
+        previous.update({"command": "python -m benchmarks.fidelity --only steps --record", **recorded})
+        RECORD.write_text(json.dumps(previous, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        print(f"recorded: {RECORD}")
+    print(f"fidelity: {time.monotonic() - started:.0f} s; results in {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,115 @@
+"""What the two firmware simulators do that their airframe profiles do not say.
+
+``sim-vehicle --autopilot px4 --vehicle px4_sih`` and ``--autopilot ardupilot --vehicle
+arducopter_sitl`` fly the airframes of PX4 SITL's SIH quadrotor and ArduCopter SITL's ``quad``
+(``flight/vehicles/*.yaml``: mass, inertia, rotors, drag, each from the firmware's parameters).
+This table adds, for exactly those pairs (``--firmware-model auto``, the default; ``off`` leaves
+them out), what the firmware does beyond the airframe and changes a flight:
+
+* the estimate the offboard side flies on with ``--pose-source autopilot``
+  (:mod:`sim_vehicle.estimate`);
+* the thrust the vehicle really needs, where it differs from what its parameters say;
+* the attitude loop's speed, where the firmware's differs from its P gain alone;
+* how long the estimator takes before arming is allowed.
+
+Every number is measured on the firmware in ``../shared/firmware`` (``benchmarks/fidelity.py``
+re-measures them; the step responses are pinned in ``tests/e2e/fidelity_firmware.json``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
+from sim_vehicle.estimate import EstimateErrorConfig
+
+__all__ = ["FIRMWARE_MODELS", "FirmwareModel", "firmware_model"]
+
+
+@dataclass(frozen=True, slots=True)
+class FirmwareModel:
+    """One firmware's behaviour beyond its airframe (None: as the profile says).
+
+    Attributes
+    ----------
+    estimate:
+        The error of LOCAL_POSITION_NED (and ODOMETRY) against the truth.
+    hover_thrust:
+        The normalized thrust that really holds the vehicle up (the profile's ``max_thrust_n`` is
+        scaled to give it); the autopilot's hover-thrust parameter stays the profile's.
+    attitude_time_constant_s:
+        The emulated attitude loop's time constant in place of the profile's.
+    estimator_ready_s:
+        Simulated time before arming is allowed.
+    hover_thrust_param:
+        What the autopilot's hover-thrust parameter (``MPC_THR_HOVER``, ``MOT_THST_HOVER``)
+        reads, where it is not the profile's hover thrust.
+    control_delay_s:
+        Delay between a setpoint arriving and the attitude loop acting on it, beyond the
+        emulator's own (whole 10 ms ticks).
+    source:
+        Where the numbers come from.
+    """
+
+    estimate: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
+    hover_thrust: float | None = None
+    attitude_time_constant_s: float | None = None
+    estimator_ready_s: float | None = None
+    hover_thrust_param: float | None = None
+    control_delay_s: float = 0.0
+    source: str = ""
+
+    def airframe(self, vehicle: VehicleProfile) -> VehicleProfile:
+        """The vehicle the physics flies: ``vehicle`` with this model's thrust and attitude loop."""
+        if self.hover_thrust is not None:
+            vehicle = dataclasses.replace(vehicle, max_thrust_n=vehicle.mass_kg * GRAVITY_M_S2 / self.hover_thrust)
+        if self.attitude_time_constant_s is not None:
+            vehicle = dataclasses.replace(vehicle, attitude_time_constant_s=self.attitude_time_constant_s)
+        return vehicle
+
+
+FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
+    ("px4", "px4_sih"): FirmwareModel(
+        # EKF2 on SIH's GNSS (EKF2_HGT_REF 0, baro height), against HIL_STATE_QUATERNION's truth
+        # in a 150 s hover at --speed 5: position 10.3 / 16.0 / 6.6 cm (E / N / U), velocity
+        # 13.1 / 23.8 / 9.4 cm/s (the stack reads only the position), correlation times of the
+        # position error 4.4 / 3.2 / 1.7 s, position and velocity errors correlated 0.85-0.93.
+        estimate=EstimateErrorConfig(position_sd_m=(0.103, 0.160, 0.066), velocity_sd_m_s=(0.131, 0.238, 0.094),
+                                     correlation_time_s=(4.4, 3.2, 1.7)),
+        # Arming is TEMPORARILY_REJECTED for the first 4 s after start (EKF2 not yet aligned).
+        estimator_ready_s=4.0,
+        # MPC_THR_HOVER stays at its default 0.5, while SIH hovers at 9.81 / 20 = 0.4905.
+        hover_thrust_param=0.5,
+        # The measured roll step starts 0.136 s after it is asked for (10 % of the way), the
+        # emulator's loop alone 0.084 s: EKF2, the rate loop's scheduling and the link at --speed 5
+        # (a millisecond of the wall is 5 ms of SIH's time) add 50 ms.
+        control_delay_s=0.05,
+        source="PX4 SITL SIH (PX4-Autopilot main 02e73e3b6f48), measured by benchmarks/fidelity.py",
+    ),
+    ("ardupilot", "arducopter_sitl"): FirmwareModel(
+        # EKF3 on SITL's ideal GNSS: against SIM_STATE in a 150 s hover at --speedup 10 it differs
+        # by 0.4-0.7 cm and 0.4-1.0 cm/s, no more than SIM_STATE's own 1e-7 deg steps and its
+        # time-stamping at 10x explain; flights on it have velocity errors of 0.1-0.2 cm/s in hover.
+        # So no estimate error here: ArduCopter SITL's estimate is the truth, as far as it shows.
+        # With GUID_OPTIONS bit 3 the hover holds at a thrust of 0.369, not MOT_THST_HOVER's 0.39:
+        # ArduPilot scales thrust by the battery voltage (MOT_BAT_VOLT_MAX) before its MOT_THST_EXPO
+        # curve, which SITL's motor model undoes only at full voltage.
+        hover_thrust=0.369,
+        # ArduCopter shapes the attitude asked for (ATC_INPUT_TC 0.15 s) before its angle loop
+        # (ATC_ANG_RLL_P 4.5, i.e. 0.22 s): the measured 6 deg roll step rises (10-90 %) in 0.30 s,
+        # which a single loop of 0.29 s reproduces.
+        attitude_time_constant_s=0.29,
+        # The roll step starts 0.083 s after it is asked for, the emulator's 0.29 s loop alone 0.05 s.
+        control_delay_s=0.03,
+        source="ArduCopter SITL (ArduPilot master 90700977c553), measured by benchmarks/fidelity.py",
+    ),
+})
+"""Keyed by (``--autopilot``, the vehicle profile's ``name``)."""
+
+
+def firmware_model(flavour: str, vehicle_name: str) -> FirmwareModel | None:
+    """The model of the firmware that flies ``vehicle_name`` under ``flavour``, if there is one."""
+    return FIRMWARE_MODELS.get((flavour, vehicle_name))

@@ -1,0 +1,70 @@
+"""The emulator's firmware flavours answer steps as the firmware does (issue 15).
+
+``fidelity_firmware.json`` holds the step responses measured on PX4 SITL (SIH) and ArduCopter
+SITL in ``../shared/firmware`` (re-record: ``python -m benchmarks.fidelity --only steps --record``).
+Here the same missions (``missions/identification/``) fly on the emulator's flavours, lockstep over
+loopback UDP, with the same gains and the same pose source, and their rise time must be within
+20 % of the firmware's and their overshoot within 20 % of it or 2 points of a percent (a step the
+firmware answers with no overshoot cannot be matched within 20 % of nothing).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from flight.files import load_vehicle
+from flight.identification import step_of_samples
+from flight.mission import load_mission
+from flight.offboard.result import SAMPLE_COLUMNS
+from flight.runlog import read_samples
+
+HERE = Path(__file__).resolve().parent
+IDENTIFICATION = HERE.parents[1] / "missions" / "identification"
+RECORDED = json.loads((HERE / "fidelity_firmware.json").read_text(encoding="utf-8"))
+VEHICLES = {"px4": "px4_sih", "ardupilot": "arducopter_sitl"}
+POSE = {"roll_step": "autopilot", "climb_step": "mocap"}  # as benchmarks/fidelity.py flies them
+
+
+@pytest.mark.parametrize("step", ["roll_step", "climb_step"])
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_that_the_emulator_flavour_answers_a_step_as_the_firmware_did(
+        fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], firmware: str, step: str) -> None:
+    # Fixture
+    recorded = RECORDED[firmware][step]
+    vehicle = VEHICLES[firmware]
+    mission = load_mission(IDENTIFICATION / f"{step}.yaml").with_vehicle(load_vehicle(vehicle), vehicle)
+    spec = mission.excitation
+    assert spec is not None
+    # Test
+    summary, run_dir = fly_lockstep(mission, autopilot=firmware, pose_source=POSE[step])
+    # Assert
+    assert summary["completed"], summary["events"][-10:]
+    response = step_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
+                               spec.amplitude, spec.duration_s)
+    measured = f"emulator {response.rise_time_s:.3f} s / {100 * response.overshoot:.1f} %, firmware " \
+               f"{recorded['rise_time_s']:.3f} s / {100 * recorded['overshoot']:.1f} %"
+    assert response.rise_time_s == pytest.approx(recorded["rise_time_s"], rel=0.2), measured
+    assert abs(response.overshoot - recorded["overshoot"]) <= max(0.2 * recorded["overshoot"], 0.02), measured
+
+
+def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_roll_step(
+        fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
+    # Fixture: the same flight with --firmware-model off: the airframe alone answers 50 ms earlier.
+    mission = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    spec = mission.excitation
+    assert spec is not None
+    # Test
+    summary_with, run_with = fly_lockstep(mission, pose_source="autopilot")
+    summary_without, run_without = fly_lockstep(mission, pose_source="autopilot", emulator_args=("--firmware-model", "off"))
+    # Assert: the delay to 10 % is the model's (firmware 0.136 s)
+    assert summary_with["completed"] and summary_without["completed"]
+    delays = [step_of_samples(read_samples(d / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
+                              spec.amplitude, spec.duration_s).delay_s for d in (run_with, run_without)]
+    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
+    assert abs(delays[0] - recorded) < 0.02, delays
+    assert delays[1] < recorded - 0.03, delays
