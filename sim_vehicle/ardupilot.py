@@ -235,7 +235,7 @@ class ArduCopterAutopilot(Px4Autopilot):
         if self.mode in (GUIDED, GUIDED_NOGPS):
             if self._setpoint is not None and self.offboard_signal_ok(time_s):
                 self._hold_attitude = state.attitude
-                return self._guided(state, self._setpoint)
+                return self._spooled(time_s, self._guided(state, self._setpoint))
             if self._guided_fresh:
                 self._guided_fresh = False
                 self._event(time_s, "GUID_TIMEOUT: levelling and holding altitude (still armed)")
@@ -243,6 +243,15 @@ class ArduCopterAutopilot(Px4Autopilot):
                 return AttitudeSetpoint(quaternion_from_euler(0.0, 0.0, self._hold_yaw_rad), 0.0)
             return self._vertical(state, 0.0)
         return self._hold_altitude(state)
+
+    def _spooled(self, time_s: float, sp: AttitudeSetpoint) -> AttitudeSetpoint:
+        """``sp`` with its thrust cut to what motors still spooling up after arming give."""
+        config = self.config
+        since = time_s - self._armed_time_s - config.spool_delay_s
+        if self._has_flown or since >= config.spool_time_s:
+            return sp
+        share = 0.0 if since <= 0.0 else since / config.spool_time_s
+        return AttitudeSetpoint(sp.attitude, sp.thrust * share)
 
     def _guided_climbing(self, time_s: float) -> bool:
         sp = self._setpoint

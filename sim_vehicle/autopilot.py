@@ -75,6 +75,10 @@ class AutopilotConfig:
     deny_mode: str = ""
     estimator_ready_s: float = 0.0
     params: tuple[tuple[str, float], ...] = ()
+    spool_delay_s: float = 0.0
+    """ArduPilot flavour: after arming, the motors give no lift for this long, then spool up
+    over ``spool_time_s`` (ArduCopter SITL lifts off 2.7 s after its arm command)."""
+    spool_time_s: float = 0.0
 
 
 class Px4Autopilot:

@@ -135,7 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw (same seed, same run)")
     parser.add_argument("--start", type=_triple, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
                         help="initial ENU position of the vehicle, m")
-    parser.add_argument("--start-yaw", type=float, default=0.0, metavar="RAD", help="initial ENU yaw")
+    parser.add_argument("--start-yaw", type=float, default=None, metavar="RAD",
+                        help="initial ENU yaw (default 0; a firmware model's own, see --firmware-model)")
     parser.add_argument("--setpoint-timeout", type=float, default=1.0, metavar="S",
                         help="COM_OF_LOSS_T: setpoint age that ends OFFBOARD and starts the land failsafe")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -312,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 else model.estimator_ready_s if model is not None and model.estimator_ready_s is not None
                 else (5.0 if args.autopilot == "ardupilot" else 0.0),
                 params=_params(args.param),
+                spool_delay_s=model.spool_delay_s if model is not None else 0.0,
+                spool_time_s=model.spool_time_s if model is not None else 0.0,
             ),
             flavour=args.autopilot,
             signing_key=key,
@@ -323,7 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             control_delay_s=model.control_delay_s if model is not None else 0.0,
             seed=args.seed,
             start_position_m=args.start,
-            start_yaw_rad=args.start_yaw,
+            start_yaw_rad=args.start_yaw if args.start_yaw is not None
+            else model.start_yaw_rad if model is not None else 0.0,
         )
         config.steps_per_tick  # validates the rates  # noqa: B018
         VehicleSim(config)  # validates the parameters

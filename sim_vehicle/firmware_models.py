@@ -10,7 +10,8 @@ them out), what the firmware does beyond the airframe and changes a flight:
   (:mod:`sim_vehicle.estimate`);
 * the thrust the vehicle really needs, where it differs from what its parameters say;
 * the attitude loop's speed, where the firmware's differs from its P gain alone;
-* how long the estimator takes before arming is allowed.
+* how long the estimator takes before arming is allowed, and the motors after it;
+* the heading it boots at.
 
 Every number is measured on the firmware in ``../shared/firmware`` (``benchmarks/fidelity.py``
 re-measures them; the step responses are pinned in ``tests/e2e/fidelity_firmware.json``).
@@ -50,6 +51,11 @@ class FirmwareModel:
     control_delay_s:
         Delay between a setpoint arriving and the attitude loop acting on it, beyond the
         emulator's own (whole 10 ms ticks).
+    start_yaw_rad:
+        The heading the vehicle boots at (ENU: 0 east, pi/2 north); a seed mission's yaw 0 then
+        turns it through its first seconds, which shakes x and y.
+    spool_delay_s, spool_time_s:
+        After arming, no lift for ``spool_delay_s``, then a linear spool-up over ``spool_time_s``.
     source:
         Where the numbers come from.
     """
@@ -60,6 +66,9 @@ class FirmwareModel:
     estimator_ready_s: float | None = None
     hover_thrust_param: float | None = None
     control_delay_s: float = 0.0
+    start_yaw_rad: float = 0.0
+    spool_delay_s: float = 0.0
+    spool_time_s: float = 0.0
     source: str = ""
 
     def airframe(self, vehicle: VehicleProfile) -> VehicleProfile:
@@ -87,13 +96,17 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         # emulator's loop alone 0.084 s: EKF2, the rate loop's scheduling and the link at --speed 5
         # (a millisecond of the wall is 5 ms of SIH's time) add 50 ms.
         control_delay_s=0.05,
+        # SIH starts facing north: ATTITUDE_QUATERNION's first yaw is 1.571 rad ENU.
+        start_yaw_rad=1.5708,
         source="PX4 SITL SIH (PX4-Autopilot main 02e73e3b6f48), measured by benchmarks/fidelity.py",
     ),
     ("ardupilot", "arducopter_sitl"): FirmwareModel(
         # EKF3 on SITL's ideal GNSS: against SIM_STATE in a 150 s hover at --speedup 10 it differs
         # by 0.4-0.7 cm and 0.4-1.0 cm/s, no more than SIM_STATE's own 1e-7 deg steps and its
-        # time-stamping at 10x explain; flights on it have velocity errors of 0.1-0.2 cm/s in hover.
-        # So no estimate error here: ArduCopter SITL's estimate is the truth, as far as it shows.
+        # time-stamping at 10x explain. Flights on it hover with 0.8 mm average x / y errors and
+        # 0.1-0.2 cm/s velocity errors: a 0.5 mm wander of about half a second gives both.
+        estimate=EstimateErrorConfig(position_sd_m=(0.0005, 0.0005, 0.0002), velocity_sd_m_s=(0.0, 0.0, 0.0),
+                                     correlation_time_s=(0.5, 0.5, 0.5)),
         # With GUID_OPTIONS bit 3 the hover holds at a thrust of 0.369, not MOT_THST_HOVER's 0.39:
         # ArduPilot scales thrust by the battery voltage (MOT_BAT_VOLT_MAX) before its MOT_THST_EXPO
         # curve, which SITL's motor model undoes only at full voltage.
@@ -104,6 +117,12 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         attitude_time_constant_s=0.29,
         # The roll step starts 0.083 s after it is asked for, the emulator's 0.29 s loop alone 0.05 s.
         control_delay_s=0.03,
+        # SITL's quad boots facing 4.7 deg west of north: the first yaw is 1.653 rad ENU.
+        start_yaw_rad=1.6533,
+        # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, lifted off at 46.02 s with the
+        # stack asking 0.45-0.50 against a hover at 0.369: no lift for 2.3 s, then MOT_SPOOL_TIME's 0.5 s.
+        spool_delay_s=2.3,
+        spool_time_s=0.5,
         source="ArduCopter SITL (ArduPilot master 90700977c553), measured by benchmarks/fidelity.py",
     ),
 })
