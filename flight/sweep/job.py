@@ -31,6 +31,7 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -43,7 +44,7 @@ from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runlog import read_samples
 from flight.runner import Handoff, RunOptions, fly
 
-__all__ = ["RESULT_COLUMNS", "FlightJob", "apply_overrides", "expand_controller", "get_path", "run_job"]
+__all__ = ["RESULT_COLUMNS", "FlightJob", "FlyOptions", "apply_overrides", "expand_controller", "fly_options", "get_path", "run_job"]
 
 RESULT_COLUMNS = (
     "key", "status", "reason", "outcome", "mission", "wall_time_s", "flight_time_s",
@@ -68,6 +69,40 @@ _PRESETS = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULA
 
 
 @dataclass(frozen=True, slots=True)
+class FlyOptions:
+    """A spec's ``fly:`` section: ``autopilot`` (``px4`` | ``ardupilot``, the emulator's flavour and
+    the stack's conventions) and ``pose_source`` (``mocap`` | ``autopilot``: the estimate)."""
+
+    autopilot: str = "px4"
+    pose_source: str = "mocap"
+
+
+FLY_CHOICES: Mapping[str, tuple[str, ...]] = MappingProxyType({"autopilot": ("px4", "ardupilot"),
+                                                               "pose_source": ("mocap", "autopilot")})
+
+
+def fly_options(source: str, data: Any) -> FlyOptions:
+    """Validate a spec's ``fly:`` section (absent: PX4 flavour, mocap as pose).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source``, the field and the fix.
+    """
+    if data is None:
+        return FlyOptions()
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, "fly", f"expected a mapping, got {data!r}", "write fly: {autopilot: px4, pose_source: autopilot}")
+    for key, value in data.items():
+        if key not in FLY_CHOICES:
+            raise ConfigError(source, f"fly.{key}", "unknown key", f"use one of: {', '.join(FLY_CHOICES)}")
+        if value not in FLY_CHOICES[key]:
+            raise ConfigError(source, f"fly.{key}", f"{value!r} is not one of {', '.join(FLY_CHOICES[key])}",
+                              f"use one of {', '.join(FLY_CHOICES[key])}")
+    return FlyOptions(**data)
+
+
+@dataclass(frozen=True, slots=True)
 class FlightJob:
     """One lockstep flight of a design point.
 
@@ -89,6 +124,8 @@ class FlightJob:
     handoff:
         Lockstep hand-off; ``None`` picks :func:`flight.runner.lockstep_handoff`'s
         choice for this process's cores (a worker pinned to one core shares it).
+    fly:
+        How the emulator is flown (:class:`FlyOptions`): its autopilot flavour and the pose.
     """
 
     key: str
@@ -98,6 +135,7 @@ class FlightJob:
     wall_limit_s: float = 600.0
     params: Mapping[str, Any] = field(default_factory=dict)
     handoff: Handoff | None = None
+    fly: FlyOptions = field(default_factory=FlyOptions)
 
 
 def apply_overrides(doc: Mapping[str, Any], overrides: Mapping[str, Any], source: Path) -> dict[str, Any]:
@@ -228,7 +266,8 @@ def run_job(job: FlightJob) -> dict[str, Any]:
         with _wall_limit(job.wall_limit_s):
             mission = mission_from_mapping(job.mission, Path(job.source))
             row["mission"] = mission.name
-            options = RunOptions(lockstep=True, speed=None, run_dir=Path(job.run_dir), handoff=job.handoff)
+            options = RunOptions(lockstep=True, speed=None, run_dir=Path(job.run_dir), handoff=job.handoff,
+                                 autopilot=job.fly.autopilot, pose_source=job.fly.pose_source)
             summary = fly(mission, options)
         row.update(_summary_figures(summary, Path(job.run_dir), mission.vehicle.max_thrust_n))
         row["status"] = "completed" if summary["completed"] else "failsafe"

@@ -19,6 +19,7 @@ A spec names missions and the design to fly them over::
         emulator.mocap.position_noise_m: {log_uniform: [0.0005, 0.005]}
     set: {hold_s: 5.0}                 # the same overrides on every flight
     limits: {flight_wall_s: 120}
+    fly: {autopilot: px4, pose_source: mocap}   # the emulator's flavour; autopilot: fly its estimate
 
 :func:`load_spec` refuses a bad spec with a :class:`~flight.errors.ConfigError`
 naming the file, the field and the fix; it also applies every design point's
@@ -30,6 +31,7 @@ same jobs, with the same keys, in the same order (resuming relies on it).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -45,7 +47,7 @@ import yaml
 
 from flight.errors import ConfigError
 from flight.mission import mission_from_mapping
-from flight.sweep.job import FlightJob, apply_overrides
+from flight.sweep.job import FlightJob, FlyOptions, apply_overrides, fly_options
 
 __all__ = ["SEED_PATH", "DesignPoint", "SweepSpec", "design", "load_spec", "spec_hash"]
 
@@ -53,7 +55,7 @@ SEED_PATH = "emulator.seed"
 """The override path of the emulator's noise seed (a flight's seed, not its design point)."""
 
 _STEP = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(?:\[\d+\])*")
-_TOP = ("name", "description", "missions", "vehicles", "controllers", "seeds", "grid", "random", "set", "limits")
+_TOP = ("name", "description", "missions", "vehicles", "controllers", "seeds", "grid", "random", "set", "limits", "fly")
 _DISTRIBUTIONS = ("uniform", "log_uniform", "choice", "int")
 _CONTROLLER_PRESETS = {
     "vehicle": "vehicle",
@@ -105,6 +107,7 @@ class SweepSpec:
     seeds: tuple[int, ...]
     fixed: Mapping[str, Any]
     flight_wall_s: float
+    fly: FlyOptions = dataclasses.field(default_factory=FlyOptions)
 
     @property
     def param_paths(self) -> list[str]:
@@ -178,7 +181,8 @@ def load_spec(path: str | Path) -> SweepSpec:
     wall = limits.get("flight_wall_s", 600.0)
     if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not math.isfinite(wall) or wall <= 0:
         raise ConfigError(src, "limits.flight_wall_s", f"expected a positive number of seconds, got {wall!r}", "write flight_wall_s: 120")
-    spec = SweepSpec(name.strip(), path, text, missions, tuple(points), seeds, fixed, float(wall))
+    spec = SweepSpec(name.strip(), path, text, missions, tuple(points), seeds, fixed, float(wall),
+                     fly_options(src, data.get("fly")))
     _validate_design(spec)
     return spec
 
@@ -208,6 +212,7 @@ def design(spec: SweepSpec, runs_dir: Path) -> list[FlightJob]:
                     run_dir=str((runs_dir / key).resolve()),
                     wall_limit_s=spec.flight_wall_s,
                     params={"mission_file": written, **params},
+                    fly=spec.fly,
                 ))
     return jobs
 

@@ -191,7 +191,8 @@ def run_tune(spec: TuneSpec, out_dir: Path, study: optuna.Study, executor: Execu
                 key = f"t{trial.number:04d}-{mission.stem}-s{seed}"
                 yield FlightJob(key=key, mission=_flight_doc(doc, overrides, seed, mission), source=str(mission),
                                 run_dir=str(runs / f"t{trial.number:04d}" / f"{mission.stem}-s{seed}"),
-                                wall_limit_s=spec.flight_wall_s, params={"trial": trial.number, **values})
+                                wall_limit_s=spec.flight_wall_s, params={"trial": trial.number, **values},
+                                fly=spec.fly)
 
     try:
         while told < to_ask:

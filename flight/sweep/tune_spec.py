@@ -17,6 +17,7 @@ the fix, and nothing flies on a bad one)::
     sampler_seed: 0
     workers: 2                        # default: the machine's cores (on Ray: the cluster's CPUs)
     limits: {flight_wall_s: 300}
+    fly: {autopilot: px4, pose_source: mocap}  # the emulator's flavour; autopilot: fly its estimate
     keep_runs: false                  # keep every flight's run directory (default: drop them once scored)
     profile_name: nano_tuned          # the name in the written vehicle profile
 """
@@ -25,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +35,12 @@ import yaml
 from flight.errors import ConfigError
 from flight.files import load_vehicle
 from flight.mission import mission_from_mapping
-from flight.sweep.job import apply_overrides, expand_controller, get_path
+from flight.sweep.job import FlyOptions, apply_overrides, expand_controller, fly_options, get_path
 
 __all__ = ["SAMPLERS", "ParamSpec", "TuneSpec", "get_path", "load_tune_spec"]
 
 SAMPLERS = ("tpe", "random")
-_KEYS = {"missions", "seeds", "set", "params", "start", "trials", "sampler", "sampler_seed", "workers", "limits",
+_KEYS = {"missions", "seeds", "set", "params", "start", "trials", "sampler", "sampler_seed", "workers", "limits", "fly",
          "keep_runs", "profile_name"}
 _PARAM_KEYS = {"path", "paths", "low", "high", "log", "int"}
 
@@ -79,6 +80,7 @@ class TuneSpec:
     keep_runs: bool
     profile_name: str
     vehicle: str
+    fly: FlyOptions = field(default_factory=FlyOptions)
 
     def overrides(self, values: Mapping[str, float]) -> dict[str, Any]:
         """The mission overrides (path -> value) of one set of parameter values."""
@@ -136,7 +138,8 @@ def load_tune_spec(path: Path) -> TuneSpec:
                     params=params, start=start, trials=trials, sampler=str(sampler),
                     sampler_seed=_int(src, "sampler_seed", data.get("sampler_seed", 0), 0),
                     workers=None if data.get("workers") is None else _int(src, "workers", data["workers"], 1),
-                    flight_wall_s=float(wall), keep_runs=keep, profile_name=name, vehicle=vehicle)
+                    flight_wall_s=float(wall), keep_runs=keep, profile_name=name, vehicle=vehicle,
+                    fly=fly_options(src, data.get("fly")))
     _check_points(spec)
     return spec
 

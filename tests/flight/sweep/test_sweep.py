@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import os
 import signal
 import subprocess
@@ -24,7 +25,7 @@ import yaml
 from flight.cli import main
 from flight.errors import ConfigError
 from flight.sweep.executors import LocalPool, SerialExecutor
-from flight.sweep.job import FlightJob
+from flight.sweep.job import FlightJob, run_job
 from flight.sweep.results import read_rows
 from flight.sweep.spec import design, load_spec
 from flight.sweep.sweep import run_sweep
@@ -298,3 +299,30 @@ def test_that_a_sweep_with_a_failed_flight_exits_1(tmp_path: Path, capsys: pytes
     assert rows["p0000-short_hover"]["status"] == "completed"
     assert rows["p0001-short_hover"]["status"] == "invalid"
     assert "0/0/1" in capsys.readouterr().out
+
+
+def test_that_the_fly_section_flies_the_emulators_flavour_on_its_estimate(tmp_path: Path) -> None:
+    # Fixture: the tiny spec, flown as ArduCopter with the autopilot's estimate as pose
+    path = _write(tmp_path, SPEC.replace("seeds: [0, 1]", "seeds: [0]") + "fly: {autopilot: ardupilot, pose_source: autopilot}\n")
+    spec = load_spec(path)
+    jobs = design(spec, tmp_path / "runs")
+    assert {(j.fly.autopilot, j.fly.pose_source) for j in jobs} == {("ardupilot", "autopilot")}
+    # Test
+    row = run_job(jobs[0])
+    # Assert: it flew, on ArduCopter's conventions, from LOCAL_POSITION_NED
+    assert row["status"] == "completed", row
+    summary = json.loads((Path(jobs[0].run_dir) / "summary.json").read_text(encoding="utf-8"))
+    events = " ".join(str(e["event"]) for e in summary["events"])
+    assert "(ardupilot)" in events and "LOCAL_POSITION_NED" in events
+
+
+@pytest.mark.parametrize(("fly", "field"), [
+    ("{autopilot: betaflight}", "fly.autopilot"),
+    ("{pose: autopilot}", "fly.pose"),
+    ("[px4]", "fly"),
+])
+def test_that_a_bad_fly_section_is_refused_naming_its_field(tmp_path: Path, fly: str, field: str) -> None:
+    path = _write(tmp_path, SPEC + f"fly: {fly}\n")
+    with pytest.raises(ConfigError) as caught:
+        load_spec(path)
+    assert caught.value.field == field and caught.value.fix
