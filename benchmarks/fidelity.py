@@ -206,6 +206,22 @@ def _print_mission(row: dict[str, Any]) -> None:
           f"  emulator {_triple(row['velocity_emulator'], 1)}  ratio {_triple(row['velocity_ratio'])}", flush=True)
 
 
+def markdown(rows: Sequence[dict[str, Any]]) -> str:
+    """The README's table: per firmware, mission and speed, Table I and II on both and their ratios."""
+    lines = [("| firmware | mission | speed | position, firmware cm | emulator cm | ratio | velocity, firmware cm/s "
+              "| emulator cm/s | ratio |"), "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    names = {"px4": "PX4 SIH", "ardupilot": "ArduCopter SITL"}
+    for r in rows:
+        head = f"| {names.get(r['firmware'], r['firmware'])} | {r['mission']} | x{r['speed']:g} |"
+        if "failed" in r:
+            lines.append(f"{head} the {r['failed']} flight did not complete | | | | | |")
+            continue
+        lines.append(f"{head} {_triple(r['position_firmware'], 1)} | {_triple(r['position_emulator'], 1)} | "
+                     f"{_triple(r['position_ratio'])} | {_triple(r['velocity_firmware'], 1)} | "
+                     f"{_triple(r['velocity_emulator'], 1)} | {_triple(r['velocity_ratio'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def measure_step(run_dir: Path, mission: Path) -> tuple[StepResponse, np.ndarray]:
     """The step of ``mission``'s excitation in ``run_dir``, and the rows ``(t, asked, response)`` around it."""
     spec = load_mission(mission).excitation
@@ -296,9 +312,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             report["missions"] += missions(firmware_dir, firmware, args.out, args.seeds, (1.0, args.faster))
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "fidelity.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
+    if report["missions"]:
+        (args.out / "table.md").write_text(markdown(report["missions"]), encoding="utf-8")
     rows = [r for r in report["missions"] if "failed" not in r]
     if rows:
-        worst = max(max(max(r["position_ratio"]), 1.0 / min(r["position_ratio"])) for r in rows)
+        worst = max(max(max(r["position_ratio"]), 1.0 / max(min(r["position_ratio"]), 1e-9)) for r in rows)
         within = sum(all(1 / 1.5 <= q <= 1.5 for q in r["position_ratio"]) for r in rows)
         print(f"\nposition error within 1.5x on every axis: {within} of {len(rows)} mission rows; worst factor {worst:.2f}")
     if args.record and report["steps"]:
