@@ -27,6 +27,7 @@ options of the same faults (an empty section gives none).  All of them are seede
           payloads: [[5.0, 0.05]]             # t, kg attached
           gusts: [[10.0, 1.0, 0.2, 0, 0]]     # start, duration, fx, fy, fz (N, world ENU)
           weak_motor: [2, 0.85]               # motor index 0-3, share of its thrust
+          estimate_freezes: [[12.0, 5.0]]     # start, duration: the autopilot's horizontal estimate holds still
 """
 
 from __future__ import annotations
@@ -84,11 +85,13 @@ class MocapFaultSpec:
 @dataclass(frozen=True, slots=True)
 class VehicleFaultSpec:
     """Faults of the airframe: payloads ``(t, kg)``, gusts ``(start, duration, fx, fy, fz)``
-    (N, world ENU), one weak motor ``(index, scale)``."""
+    (N, world ENU), one weak motor ``(index, scale)``; and of its autopilot: windows
+    ``(start, duration)`` in which its horizontal estimate (LOCAL_POSITION_NED) holds still."""
 
     payloads: tuple[tuple[float, float], ...] = ()
     gusts: tuple[tuple[float, float, float, float, float], ...] = ()
     weak_motor: tuple[int, float] | None = None
+    estimate_freezes: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,6 +232,8 @@ def _vehicle(src: str, data: Mapping[str, Any]) -> VehicleFaultSpec:
         gusts=_rows(src, p + "gusts", data.get("gusts"), (_TIME, _DURATION, _ANY, _ANY, _ANY),  # type: ignore[arg-type]
                     "[start, duration, fx, fy, fz]", "[10.0, 1.0, 0.2, 0.0, 0.0]"),
         weak_motor=weak,
+        estimate_freezes=_rows(src, p + "estimate_freezes", data.get("estimate_freezes"), (_TIME, _DURATION),  # type: ignore[arg-type]
+                               "[start, duration]", "[12.0, 5.0]"),
     )
 
 
@@ -251,7 +256,8 @@ def fault_options(spec: FaultSpec) -> list[str]:
     for t, dx, dy, dz in mocap.jumps:
         args.append(f"--mocap-jump={t!r}:{dx!r},{dy!r},{dz!r}")  # '=' keeps a leading minus a value
     for option, rows in (("--mocap-freeze", mocap.freezes), ("--mocap-latency-step", mocap.latency_steps),
-                         ("--mocap-rate-step", mocap.rate_steps), ("--payload", spec.vehicle.payloads)):  # fmt: skip
+                         ("--mocap-rate-step", mocap.rate_steps), ("--payload", spec.vehicle.payloads),
+                         ("--estimate-freeze", spec.vehicle.estimate_freezes)):  # fmt: skip
         for a, b in rows:
             args += [option, f"{a!r}:{b!r}"]
     for start, duration, fx, fy, fz in spec.vehicle.gusts:

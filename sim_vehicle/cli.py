@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import signal
@@ -178,6 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the mocap latency becomes S from T (repeatable)")
     faults.add_argument("--mocap-rate-step", type=_RATE_STEP, action="append", default=[], metavar="T:HZ",
                         help="the mocap frame rate becomes HZ (at most --mocap-rate, the tick rate) from T (repeatable)")
+    faults.add_argument("--estimate-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
+                        help="the autopilot's horizontal estimate (LOCAL_POSITION_NED, ODOMETRY) holds still and "
+                             "reports no horizontal velocity, whatever the vehicle does (repeatable)")
     faults.add_argument("--payload", type=_PAYLOAD, action="append", default=[], metavar="T:KG",
                         help="that much mass attached at T (repeatable)")
     faults.add_argument("--gust", type=_GUST, action="append", default=[], metavar="START:DURATION:FX,FY,FZ",
@@ -322,7 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             link_faults=link_config_from_args(args),
             battery_pct=args.battery,
             vehicle_faults=_vehicle_faults(args),
-            estimate=model.estimate if model is not None else EstimateErrorConfig(),
+            estimate=dataclasses.replace(model.estimate if model is not None else EstimateErrorConfig(),
+                                         freezes=tuple(args.estimate_freeze)),
             control_delay_s=model.control_delay_s if model is not None else 0.0,
             seed=args.seed,
             start_position_m=args.start,
@@ -395,7 +400,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"sim-vehicle faults: mocap {stats.mocap_dropped} dropped, {stats.mocap_outliers} outliers, "
           f"{stats.mocap_jumped} jumped, {stats.mocap_frozen} frozen, {stats.mocap_latency_stepped} latency-stepped, "
           f"{stats.mocap_rate_skipped} rate-skipped; vehicle {stats.payloads_attached} payloads attached, "
-          f"{stats.gust_steps} gust steps, weak motor {_weak_motor_text(config.vehicle_faults)}", flush=True)
+          f"{stats.gust_steps} gust steps, weak motor {_weak_motor_text(config.vehicle_faults)}; "
+          f"{server.sim.frozen_estimate.frames} estimates frozen", flush=True)
     ap, state = server.sim.autopilot, server.sim.state
     print(f"sim-vehicle final state: {'armed' if ap.armed else 'disarmed'}, "
           f"{'on the ground' if state.on_ground else 'in the air'}, z={state.position_m[2]:.3f} m, "

@@ -17,7 +17,7 @@ from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor
-from sim_vehicle.estimate import EstimateError, EstimateErrorConfig
+from sim_vehicle.estimate import EstimateError, EstimateErrorConfig, FrozenEstimate
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
@@ -195,6 +195,7 @@ class VehicleSim:
         self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
         self.estimate = EstimateError(config.estimate, config.seed) if config.estimate.active else None
+        self.frozen_estimate = FrozenEstimate()
         self._delay_ticks = round(config.control_delay_s / self._tick_s)
         self._delayed: deque[AttitudeSetpoint | None] = deque()
         self.tick_index = 0

@@ -35,7 +35,7 @@ import numpy as np
 
 from flight.frames import Vector3
 
-__all__ = ["EstimateError", "EstimateErrorConfig"]
+__all__ = ["EstimateError", "EstimateErrorConfig", "FrozenEstimate"]
 
 _ONE_OVER_E = 2.146193
 """``t / T`` at which ``(1 + t/T) exp(-t/T)`` is ``1/e``."""
@@ -61,6 +61,10 @@ class EstimateErrorConfig:
     velocity_sd_m_s: Vector3 = (0.0, 0.0, 0.0)
     correlation_time_s: Vector3 = (1.0, 1.0, 1.0)
     step_s: float = 0.01
+    freezes: tuple[tuple[float, float], ...] = ()
+    """Fault injection: ``(start_s, duration_s)`` windows in which the horizontal estimate holds
+    the position it had at the start and reports zero horizontal velocity, whatever the vehicle
+    does (an estimator that stopped taking its GNSS and lost its way; height keeps working)."""
 
     def __post_init__(self) -> None:
         for name in ("position_sd_m", "velocity_sd_m_s", "correlation_time_s"):
@@ -69,10 +73,17 @@ class EstimateErrorConfig:
                 raise ValueError(f"estimate error {name} must be three finite numbers >= 0, got {values}")
         if not all(t > 0.0 for t in self.correlation_time_s) or not self.step_s > 0.0:
             raise ValueError("estimate error correlation times and step must be > 0")
+        for window in self.freezes:
+            if len(window) != 2 or not (math.isfinite(window[0]) and window[0] >= 0.0 and window[1] > 0.0):
+                raise ValueError(f"an estimate freeze is (start_s >= 0, duration_s > 0), got {window}")
 
     @property
     def active(self) -> bool:
-        return any(self.position_sd_m) or any(self.velocity_sd_m_s)
+        return any(self.position_sd_m) or any(self.velocity_sd_m_s) or bool(self.freezes)
+
+    def frozen(self, time_s: float) -> bool:
+        """Whether a freeze window holds at ``time_s``."""
+        return any(start <= time_s < start + duration for start, duration in self.freezes)
 
 
 class EstimateError:
@@ -120,3 +131,22 @@ class EstimateError:
         p, v = self._position * self._g, self._velocity * self._g
         self.position_m = (float(p[0]), float(p[1]), float(p[2]))
         self.velocity_m_s = (float(v[0]), float(v[1]), float(v[2]))
+
+
+class FrozenEstimate:
+    """The horizontal estimate held through a freeze window (:attr:`EstimateErrorConfig.freezes`)."""
+
+    def __init__(self) -> None:
+        self.held: tuple[float, float] | None = None
+        self.frames = 0
+        """Estimates reported frozen so far."""
+
+    def apply(self, frozen: bool, position: Vector3, velocity: Vector3) -> tuple[Vector3, Vector3]:
+        """``position`` and ``velocity`` as reported: held in x and y while ``frozen``."""
+        if not frozen:
+            self.held = None
+            return position, velocity
+        if self.held is None:
+            self.held = (position[0], position[1])
+        self.frames += 1
+        return (self.held[0], self.held[1], position[2]), (0.0, 0.0, velocity[2])

@@ -193,7 +193,10 @@ class Telemetry:
             return s.position_m, s.velocity_m_s
         (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
         (ex, ey, ez), (ux, uy, uz) = error.position_m, error.velocity_m_s
-        return (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
+        position, velocity = (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
+        if error.config.freezes:
+            return self._sim.frozen_estimate.apply(error.config.frozen(self._sim.time_s), position, velocity)
+        return position, velocity
 
     def _local_position_ned(self, codec: MessageCodec, t: float) -> bytes:
         position, velocity = self._estimate()

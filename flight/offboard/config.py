@@ -62,6 +62,13 @@ class FlightConfig:
     countdown_every_s: float = 5.0
     excitation: ExcitationSpec | None = None
     """An identification step on top of the mission (:mod:`flight.excitation`)."""
+    saturated_abort_s: float = 2.0
+    """Commands held at the tilt or thrust limit this long without a break, with the pose at least
+    ``saturated_abort_error_m`` from the reference, end the mission: the vehicle cannot follow."""
+    saturated_abort_error_m: float = 0.3
+    saturated_watch_s: float = 0.5
+    """After this long at a limit, a pose whose speed changed by less than a tenth of what the
+    commands asked for (at least 1 m/s) is taken as frozen: the flight fails safe as on a lost pose."""
 
 
 @dataclass(frozen=True, slots=True)

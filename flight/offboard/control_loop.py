@@ -40,6 +40,7 @@ _LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, h
 _LIFTOFF_LEAD_M = 0.05
 _TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
 _TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step
+_TRACKING = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOLD})  # phases that pursue a mission reference
 _TAKEOFF_CLIMB_M = 0.3  # a take-off to a first waypoint this far above the floor turns on the way up  # before lift-off, the reference climbs at most this far above the vehicle
 
 
@@ -163,6 +164,15 @@ class ControlLoop(FlightState):
                     scale = math.cos(command.roll_rad) / math.cos(roll)
                     command = dataclasses.replace(command, roll_rad=roll, thrust_n=min(
                         command.thrust_n * scale, self._vehicle.max_thrust_n))
+        if phase in _TRACKING and self._airborne:
+            self._watch_saturation(now, state, reference, command.saturated)
+            if self.phase is Phase.FAILSAFE_LAND:
+                self._failsafe_descent(now, state)
+                return
+            if self.phase is not phase:
+                # Landing from here: this tick already flies the landing's first reference.
+                phase, reference = self.phase, self._reference(now)
+                command = self._controller.update(state, reference)
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
             thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, *self._climb_speeds())
@@ -211,6 +221,61 @@ class ControlLoop(FlightState):
             here = dataclasses.replace(self._reference(now), position_m=(p[0], p[1], max(p[2], self._floor_z_m)))
             self._event("landing from where the vehicle is, closed loop on the re-locked pose")
             self._start_landing(here)
+
+    def _watch_saturation(self, now: float, state: EstimatedState, reference: Setpoint, saturated: bool) -> None:
+        """Fail safe when the pose does not answer the commands, and end a mission the vehicle cannot follow.
+
+        On PX4 SITL, EKF2 once held its horizontal estimate still for 6 s through a take-off's
+        turn: the stack, seeing no motion, asked for ever more tilt and held the vehicle at its
+        35 deg limit, and the vehicle went wherever that took it. While the commands sit at a
+        limit, the speed they should have added (the expected acceleration, integrated) is held
+        against the change in the pose's speed: after ``saturated_watch_s``, a pose whose speed
+        changed by less than a tenth of at least 1 m/s asked is not the vehicle's (a wind
+        stronger than the vehicle changes it too, backwards), and the flight fails safe
+        as on a lost pose (level, descend, the autopilot's land mode). A pose that follows, but
+        not far enough (wind beyond the vehicle, a failing motor), ends the mission after
+        ``saturated_abort_s``: the vehicle lands from where its pose is.
+        """
+        if not saturated:
+            self._saturated_since = None
+            return
+        vx, vy, _ = state.velocity_m_s
+        if self._saturated_since is None:
+            self._saturated_since, self._saturated_last_s = now, now
+            self._saturated_v0, self._saturated_dv = (vx, vy), (0.0, 0.0)
+            return
+        ax, ay, _ = self._input_acceleration  # what the last command was expected to do
+        dt, self._saturated_last_s = now - self._saturated_last_s, now
+        dvx, dvy = self._saturated_dv[0] + ax * dt, self._saturated_dv[1] + ay * dt
+        self._saturated_dv = (dvx, dvy)
+        held = now - self._saturated_since
+        asked = math.hypot(dvx, dvy)
+        config = self._config
+        if held >= config.saturated_watch_s and asked >= 1.0:
+            # Any change counts, the wrong way too: a wind stronger than the vehicle pushes the pose back.
+            gained = math.hypot(vx - self._saturated_v0[0], vy - self._saturated_v0[1])
+            if gained < 0.1 * asked:
+                assert self._profile is not None
+                self._event(f"failsafe: for {held:.1f} s the commands sat at the vehicle's limit asking "
+                            f"{asked:.1f} m/s more speed and the pose's speed changed by {gained:.2f} m/s: it does not answer "
+                            f"(a frozen estimate); levelling, descending, switching the autopilot to "
+                            f"{self._profile.land_mode_name}")
+                self._count("unanswered_commands")
+                self._saturated_since = None
+                self._enter(Phase.FAILSAFE_LAND)
+                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+                return
+        p = state.position_m
+        error = math.dist(p, reference.position_m)
+        if held < config.saturated_abort_s or error < config.saturated_abort_error_m:
+            return
+        self._event(f"failsafe: the commands sat at the vehicle's tilt or thrust limit for {held:.1f} s with the pose "
+                    f"{error:.2f} m from the reference at {format_point(reference.position_m)}: the vehicle cannot "
+                    "follow (wind, a weak motor); landing from where it is")
+        self._count("cannot_follow")
+        self._saturated_since = None
+        self._outcome_after_landing = Outcome.CANNOT_FOLLOW
+        self._start_landing(dataclasses.replace(reference, position_m=(p[0], p[1], max(p[2], 0.0))))
 
     def _wait_for_liftoff(self, now: float, state: EstimatedState) -> None:
         """Until the vehicle leaves the floor, the reference waits for it.

@@ -60,6 +60,8 @@ class Outcome(enum.Enum):
     NO_LIFTOFF = "the vehicle never left the floor: landed and disarmed"
     DISARMED_IN_FLIGHT = "the autopilot disarmed the vehicle before the mission ended (its land detector or a failsafe)"
     TAKEN_OVER = "the autopilot left the offboard mode in flight (pilot, ground station or its failsafe); it landed and disarmed"
+    CANNOT_FOLLOW = ("the vehicle could not follow: its commands sat at its tilt or thrust limit while the pose "
+                     "fell behind (wind, a weak motor); landed from where it was and disarmed")
     POSE_JUMPED = ("the pose source jumped (every pose offset the same way: its frame moved); re-locked on it, "
                    "landed from where the vehicle was and disarmed")
 
@@ -75,6 +77,8 @@ ANOMALY_KINDS: dict[str, str] = {
     "frozen_poses": "a pose exactly repeating the one before (a stuck source) was treated as a dropout",
     "coasting_episodes": "no fresh pose for 1.5 periods: the estimate coasted on its prediction",
     "relocks": "the pose source jumped and the estimator re-locked on it",
+    "cannot_follow": "the commands sat at the vehicle's limits while the pose fell behind: the mission was ended",
+    "unanswered_commands": "the pose did not answer commands held at the vehicle's limits (a frozen estimate): failsafe",
     "stale_ticks": "a lockstep tick not newer than the last (duplicated or reordered) was echoed but not flown",
     "unexpected_acks": "a COMMAND_ACK answered no pending command (duplicated, or of an older attempt) and was ignored",
     "bad_packets": "the link dropped a packet that failed to decode (bad CRC, truncated)",

@@ -137,6 +137,10 @@ class FlightState:
         self._disarm_refusals = 0
         self._last_refusal = ""
         self._airborne = False
+        self._saturated_since: float | None = None  # when the commands last became pinned at a limit
+        self._saturated_last_s = 0.0
+        self._saturated_v0: tuple[float, float] = (0.0, 0.0)  # horizontal velocity then, m/s
+        self._saturated_dv: tuple[float, float] = (0.0, 0.0)  # speed the commands asked for since, m/s
         self._takeoff_yaw = (0.0, 0.0)  # heading at the start of the take-off, and the turn to the mission's
         self._seen_offboard = False
         self._seen_armed = False

@@ -232,3 +232,55 @@ def test_that_reordered_datagrams_are_flown_on_their_timestamps(tmp_path: Path) 
     assert_flown_within_bounds(summary, out)
     stale = summary["anomalies"]["stale_poses"]
     assert 0 < stale <= link_faults(out, "down", "reordered")
+
+
+def _mocap_track(tlog: Path) -> list[tuple[float, float]]:
+    """Horizontal ENU positions of every ATT_POS_MOCAP in a flight's tlog (the emulator's truth, 2 mm noise)."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog), dialect="common", robust_parsing=True)
+    track = []
+    try:
+        while (m := log.recv_match(type="ATT_POS_MOCAP")) is not None:
+            track.append((m.y, m.x))  # NED -> ENU
+    finally:
+        log.close()
+    return track
+
+
+@needs("--estimate-freeze")
+def test_that_a_frozen_autopilot_estimate_is_caught_within_a_second_and_failed_safe(tmp_path: Path) -> None:
+    # Fixture: a 2 m leg flown on the autopilot's estimate, which stops moving horizontally 1.5 s
+    # into the leg and for the rest of the flight (as PX4 SITL's EKF2 did for 6 s in a take-off turn)
+    route = {"route": {"waypoints": [[0, 0, 1.0], [2.0, 0, 1.0]]}, "trajectory": {"segment_time_s": 4.0}, "hold_s": 1.0}
+    mission_path = tmp_path / "leg.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    # Test
+    with emulator("--estimate-freeze", "6:600") as (address, out):
+        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
+                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    # Assert: the pose is taken as lost within a second of the freeze, and the vehicle lands and disarms
+    assert summary["outcome"] == "POSE_LOST", events(summary)
+    caught = next(e for e in summary["events"] if "does not answer" in e["event"])
+    assert 6.0 < caught["t_s"] < 7.0, caught
+    assert landed_and_disarmed(out), out[-6:]
+    assert injected(out, "estimates frozen") > 100
+    # Where it went (the emulator's mocap, its truth): 10.8 m, where the stack chasing the frozen
+    # pose at its tilt limit flew it 47 m in the same time, and on for as long as the freeze lasted.
+    track = _mocap_track(tmp_path / "run" / "traffic.tlog")
+    assert 2.0 < max(math.hypot(x, y) for x, y in track) < 15.0
+
+
+def test_that_commands_pinned_at_the_limit_while_the_pose_follows_too_slowly_end_the_mission(tmp_path: Path) -> None:
+    # Fixture: a leg the nano cannot fly against a 1.6 N head wind (more than its 35 deg can hold
+    # at 0.2 kg): the pose answers (it is pushed back), but falls ever further behind
+    route = {"route": {"waypoints": [[0, 0, 1.0], [2.0, 0, 1.0]]}, "trajectory": {"segment_time_s": 4.0}, "hold_s": 1.0,
+             "emulator": {"faults": {"vehicle": {"gusts": [[5.0, 60.0, -1.6, 0.0, 0.0]]}}}}
+    mission_path = tmp_path / "wind.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    # Test
+    summary = fly(load_mission(mission_path), RunOptions(lockstep=True, speed=None, run_dir=tmp_path / "run"))
+    # Assert
+    assert summary["outcome"] == "CANNOT_FOLLOW", events(summary)
+    assert any("cannot follow" in e for e in events(summary))
+    assert summary["anomalies"].get("unanswered_commands", 0) == 0
