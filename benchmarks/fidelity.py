@@ -13,8 +13,8 @@ with its firmware model, ``sim_vehicle/firmware_models.py``):
   so that PX4's estimator wander does not blur the response): rise time and overshoot on both, and
   a plot of both responses (``OUT/steps_FIRMWARE.png``).
 
-``--record`` writes the firmware's step responses to ``tests/e2e/fidelity_firmware.json``,
-which ``tests/e2e/test_fidelity.py`` pins the emulator to.
+``--record`` adds the firmware's step responses to ``tests/e2e/fidelity_firmware.json`` (each
+figure the mean of the last five runs), which ``tests/e2e/test_fidelity.py`` pins the emulator to.
 
     python -m benchmarks.fidelity                      # both firmware, everything (about 20 min)
     python -m benchmarks.fidelity --only steps --record
@@ -24,16 +24,13 @@ which ``tests/e2e/test_fidelity.py`` pins the emulator to.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
-import os
-import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -51,9 +48,9 @@ from flight.runlog import read_samples
 from tests.firmware.firmware import (
     FIRMWARE,
     Firmware,
-    RunningFirmware,
     find_firmware_dir,
     fly,
+    mocap_bridge,
     start_firmware,
 )
 
@@ -120,27 +117,6 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-@contextlib.contextmanager
-def _bridge(running: RunningFirmware, port: int, log: Path) -> Iterator[None]:
-    """``sim-mocap-bridge``: the firmware's truth, with the missions' mocap model, to ``port``."""
-    args = [sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", running.firmware.name, "--instance",
-            str(running.instance), "--to", f"udpout:127.0.0.1:{port}", "--rate", "100", "--noise", "0.002",
-            "--attitude-noise", "0.002", "--latency", "0.01", "--timeout", "300"]
-    with log.open("wb") as out:
-        proc = subprocess.Popen(args, cwd=REPO, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                start_new_session=True)
-    try:
-        yield
-    finally:
-        for sig in (signal.SIGTERM, signal.SIGKILL):
-            if proc.poll() is not None:
-                break
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(5)
-
-
 def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
     """One flight from a fresh firmware start; None if it did not complete."""
     running = start_firmware(firmware_dir, firmware, INSTANCES[firmware.name])
@@ -150,7 +126,9 @@ def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir
             fly(running, mission, run_dir, timeout_s=timeout, extra_args=["--pose-source", "autopilot"])
         else:
             port = _free_udp_port()
-            with _bridge(running, port, run_dir.parent / f"{run_dir.name}.bridge.log"):
+            run_dir.parent.mkdir(parents=True, exist_ok=True)
+            with mocap_bridge(running, load_mission(mission), port, run_dir.parent / f"{run_dir.name}.bridge.log",
+                              timeout_s=timeout):
                 fly(running, mission, run_dir, timeout_s=timeout, extra_args=["--pose-source", f"mocap:udpin:127.0.0.1:{port}"])
     finally:
         running.stop()
@@ -289,6 +267,22 @@ def _plot_steps(firmware: Firmware, traces: dict[str, dict[str, np.ndarray]], pa
     print(f"plot: {path}", flush=True)
 
 
+def _record(measured: dict[str, Any], keep: int = 5) -> None:
+    """Add this run's firmware step responses to :data:`RECORD`: each figure there is the mean of
+    its last ``keep`` runs (a PX4 roll step's rise varied 0.25-0.31 s from run to run)."""
+    recorded: dict[str, Any] = json.loads(RECORD.read_text(encoding="utf-8")) if RECORD.is_file() else {}
+    for firmware, by_step in measured.items():
+        for step, values in by_step.items():
+            entry = recorded.setdefault(firmware, {}).get(step, {})
+            runs = [*entry.get("runs", []), {k: round(values["firmware"][k], 4) for k in ("rise_time_s", "overshoot", "delay_s")}]
+            runs = runs[-keep:]
+            mean = {k: round(sum(r[k] for r in runs) / len(runs), 4) for k in runs[0]}
+            recorded[firmware][step] = {**mean, "runs": runs}
+    recorded["command"] = "python -m benchmarks.fidelity --only steps --record"
+    RECORD.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    print(f"recorded: {RECORD}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--firmware", default="px4,ardupilot", help="comma-separated: px4, ardupilot")
@@ -320,11 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         within = sum(all(1 / 1.5 <= q <= 1.5 for q in r["position_ratio"]) for r in rows)
         print(f"\nposition error within 1.5x on every axis: {within} of {len(rows)} mission rows; worst factor {worst:.2f}")
     if args.record and report["steps"]:
-        recorded = {fw: {step: values["firmware"] for step, values in by.items()} for fw, by in report["steps"].items()}
-        previous = json.loads(RECORD.read_text(encoding="utf-8")) if RECORD.is_file() else {}
-        previous.update({"command": "python -m benchmarks.fidelity --only steps --record", **recorded})
-        RECORD.write_text(json.dumps(previous, indent=1, sort_keys=True) + "\n", encoding="utf-8")
-        print(f"recorded: {RECORD}")
+        _record(report["steps"])
     print(f"fidelity: {time.monotonic() - started:.0f} s; results in {args.out}")
     return 0
 

@@ -4,7 +4,9 @@ A flight with an ``excitation:`` (:mod:`flight.excitation`) records, every tick,
 (``roll_cmd_rad``, ``z_des_m``) and what the pose said (``roll_rad``, ``z_m``).
 :func:`step_response` measures one step of such a record the way a control text does:
 
-* the level before the step is the mean of the ``settle_s`` before it;
+* the level before the step is the mean of the ``settle_s`` before it (for a roll step the last
+  0.1 s: at hover the roll moves by degrees within half a second, and a level averaged over that
+  long starts the response from where the vehicle no longer is);
 * rise time: from 10 % to 90 % of the way from that level to the level asked for;
 * overshoot: how far the response goes past the level asked for, over the step's own window,
   as a fraction of the step (0 when it never gets there);
@@ -19,7 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["StepResponse", "step_of_samples", "step_response"]
+__all__ = ["ROLL_SETTLE_S", "StepResponse", "step_of_samples", "step_response"]
+
+ROLL_SETTLE_S = 0.1
+"""The level a roll step starts from: the mean roll over this long before it, s."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,7 +55,7 @@ def step_response(t: NDArray[np.float64], response: NDArray[np.float64], start_s
     """
     before_mask = (t >= start_s - settle_s) & (t < start_s)
     window = (t >= start_s) & (t < start_s + window_s)
-    if before_mask.sum() < 3 or window.sum() < 5:
+    if before_mask.sum() < 2 or window.sum() < 5:
         raise ValueError(f"too few samples around the step at {start_s:g} s "
                          f"({int(before_mask.sum())} before, {int(window.sum())} in its {window_s:g} s)")
     before = float(np.mean(response[before_mask]))
@@ -88,7 +93,7 @@ def step_of_samples(samples: NDArray[np.float64], columns: Sequence[str], kind: 
     col = {name: i for i, name in enumerate(columns)}
     t = samples[:, col["mission_t_s"]]
     if kind == "roll_step":
-        return step_response(t, samples[:, col["roll_rad"]], start_s, amplitude, duration_s)
+        return step_response(t, samples[:, col["roll_rad"]], start_s, amplitude, duration_s, settle_s=ROLL_SETTLE_S)
     if kind == "climb_step":
         before = (t >= start_s - 0.5) & (t < start_s)
         reference = float(np.mean(samples[before, col["z_des_m"]])) if before.any() else float("nan")

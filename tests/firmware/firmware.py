@@ -23,11 +23,13 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
+
+from flight.mission import Mission
 
 __all__ = [
     "ARDUPILOT",
@@ -35,6 +37,7 @@ __all__ = [
     "FIRMWARE_DIR_ENV",
     "PX4",
     "REPO_ROOT",
+    "Bridge",
     "Firmware",
     "FirmwareError",
     "FlightRun",
@@ -43,6 +46,7 @@ __all__ = [
     "RunningFirmware",
     "find_firmware_dir",
     "fly",
+    "mocap_bridge",
     "port_free",
     "start_firmware",
     "watch_pose",
@@ -392,6 +396,57 @@ def fly(
     _keep_results(fw, mission, run_dir, extra_args)
     return FlightRun(args=args, returncode=code, ignored_sigterm=ignored_sigterm, wall_s=time.monotonic() - started,
                      stdout=out, stderr=err, run_dir=run_dir)
+
+
+@dataclass
+class Bridge:
+    """A running ``sim-mocap-bridge`` process and where its output goes."""
+
+    proc: subprocess.Popen[bytes]
+    log: Path
+
+    def output(self) -> str:
+        try:
+            return self.log.read_text(encoding="utf-8", errors="replace")[-2000:]
+        except OSError as exc:
+            return f"(no bridge log: {exc.strerror})"
+
+
+@contextlib.contextmanager
+def mocap_bridge(running: RunningFirmware, mission: Mission, port: int, log: Path,
+                 timeout_s: float) -> Iterator[Bridge]:
+    """``sim-mocap-bridge`` for ``running`` with ``mission``'s mocap model, sending to ``port``;
+    stopped (SIGTERM, then SIGKILL of its session) on leaving, whatever happened."""
+    m = mission.emulator.mocap
+    args: list[str] = [sys.executable, "-m", "sim_vehicle.mocap_bridge", "--autopilot", running.firmware.name,
+                       "--instance", str(running.instance), "--to", f"udpout:127.0.0.1:{port}",
+                       "--rate", repr(m.rate_hz), "--noise", repr(m.position_noise_m),
+                       "--attitude-noise", repr(m.attitude_noise_rad), "--latency", repr(m.latency_s),
+                       "--dropout-probability", repr(m.dropout_probability), "--dropout-mean", repr(m.dropout_mean_s),
+                       "--seed", str(mission.emulator.seed), "--timeout", f"{timeout_s:g}"]
+    for start_s, duration_s in m.scheduled_dropouts:
+        args += ["--dropout", f"{start_s!r}:{duration_s!r}"]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO_ROOT), env.get("PYTHONPATH", "")) if p)
+    with log.open("wb") as out:
+        proc = subprocess.Popen(args, cwd=REPO_ROOT, env=env, stdin=subprocess.DEVNULL, stdout=out,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        yield Bridge(proc, log)
+    finally:
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            break
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=5.0)
+    if proc.poll() is None:
+        raise AssertionError(f"mocap bridge pid {proc.pid} still running after SIGKILL")
 
 
 RESULTS_ENV = "FLIGHT_FIRMWARE_RESULTS"
