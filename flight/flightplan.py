@@ -259,7 +259,8 @@ def _fit(mission: Mission, waypoints: NDArray[np.float64], fixed: NDArray[np.flo
         times = _times(mission, waypoints, fixed if repairs == 0 else None)
         _check_duration(mission, float(np.sum(times)))
         try:
-            trajectory = fit_to_vehicle(spec.kind, waypoints, times, mission.vehicle, spec.time_scaling, spec.yaw_rad)
+            trajectory = fit_to_vehicle(spec.kind, waypoints, times, mission.vehicle, spec.time_scaling,
+                                        0.0 if spec.yaw_rad is None else spec.yaw_rad)
         except InfeasibleTrajectory as exc:
             raise InfeasibleTrajectory(f"{src}: trajectory: {exc}") from exc
         except ValueError as exc:

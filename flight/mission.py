@@ -30,7 +30,7 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
       speed_m_s: 0.5              # average speed; or segment_time_s, or segment_times_s,
       allocation: speed           #   or allocation: limits (trapezoid from the vehicle's limits)
       time_scaling: off           # off: refuse an infeasible trajectory; auto: stretch time
-      yaw_rad: 0.0
+      yaw_rad: 0.0                # default: hold the heading the vehicle stands at on take-off
     takeoff_speed_m_s: 0.5
     hold_s: 2.0                   # hold the last waypoint before landing
     land_speed_m_s: 0.3
@@ -138,7 +138,8 @@ class TrajectorySpec:
     speed_m_s: float | None = 0.5
     segment_times_s: tuple[float, ...] | None = None
     segment_time_s: float | None = None
-    yaw_rad: float = 0.0
+    yaw_rad: float | None = None
+    """The heading flown, ENU rad; None (not given): the heading the vehicle stands at when it takes off."""
     allocation: str = "speed"
     time_scaling: Literal["auto", "off"] = "off"
 
@@ -477,7 +478,7 @@ def _trajectory(src: str, data: Mapping[str, Any], route: RouteSpec) -> Trajecto
                 f"has {len(times)} times for {len(route.waypoints_m) - 1} segments",
                 "give one time per pair of consecutive waypoints (the times apply before filtering)",
             )
-    yaw = r.number("yaw_rad", 0.0, minimum=-math.inf)
+    yaw = r.number("yaw_rad", 0.0, minimum=-math.inf) if r.has("yaw_rad") else None
     # YAML 1.1 reads a bare ``off`` as False: accept it as the word it was meant to be.
     scaling = "off" if data.get("time_scaling") is False else r.text("time_scaling", "off", TIME_SCALINGS)
     return TrajectorySpec(

@@ -62,6 +62,11 @@ class FlightConfig:
     countdown_every_s: float = 5.0
     excitation: ExcitationSpec | None = None
     """An identification step on top of the mission (:mod:`flight.excitation`)."""
+    hold_heading: bool = False
+    """Fly the heading the vehicle stands at on take-off instead of the trajectory's (a mission
+    that names no ``trajectory.yaw_rad``). PX4 SITL's EKF2 lost its horizontal estimate after 4
+    of 8 take-offs that turned the vehicle 90 deg from its boot heading, and after none of 4
+    that kept it."""
     saturated_abort_s: float = 2.0
     """Commands held at the tilt or thrust limit this long without a break, with the pose at least
     ``saturated_abort_error_m`` from the reference, end the mission: the vehicle cannot follow."""

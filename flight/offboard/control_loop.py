@@ -63,6 +63,8 @@ class ControlLoop(FlightState):
         first = self._trajectory.waypoints_m[0]
         distance = math.dist(start, first)
         mission_yaw = self._trajectory.sample(0.0).yaw_rad
+        if self._config.hold_heading:
+            self._heading_rad = mission_yaw = state.yaw_rad
         # Turn from the heading the vehicle stands at to the mission's along the take-off, at most
         # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
         # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
@@ -103,6 +105,8 @@ class ControlLoop(FlightState):
             return self._landing.sample(now - self._phase_start)
         t = 0.0 if self._t0 is None else now - self._t0
         sample = self._trajectory.sample(t)
+        if self._heading_rad is not None:
+            sample = dataclasses.replace(sample, yaw_rad=self._heading_rad)
         excitation = self._config.excitation
         if excitation is not None and self._t0 is not None:
             dz = excitation.height_offset_m(t)

@@ -138,6 +138,7 @@ class FlightState:
         self._last_refusal = ""
         self._airborne = False
         self._saturated_since: float | None = None  # when the commands last became pinned at a limit
+        self._heading_rad: float | None = None  # the take-off heading, flown where the mission names none
         self._saturated_last_s = 0.0
         self._saturated_v0: tuple[float, float] = (0.0, 0.0)  # horizontal velocity then, m/s
         self._saturated_dv: tuple[float, float] = (0.0, 0.0)  # speed the commands asked for since, m/s

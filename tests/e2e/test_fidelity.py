@@ -66,5 +66,5 @@ def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_ro
     delays = [step_of_samples(read_samples(d / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
                               spec.amplitude, spec.duration_s).delay_s for d in (run_with, run_without)]
     recorded = RECORDED["px4"]["roll_step"]["delay_s"]
-    assert abs(delays[0] - recorded) < 0.02, delays
-    assert delays[1] < recorded - 0.03, delays
+    assert abs(delays[0] - recorded) < 0.04, delays  # the wandering estimate moves the start by a few ticks
+    assert delays[1] < recorded - 0.04, delays

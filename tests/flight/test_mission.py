@@ -97,7 +97,7 @@ def test_that_a_minimal_mission_gets_the_documented_defaults(tmp_path: Path) -> 
     assert m.vehicle_ref == "nano"
     assert m.controller.kind == "pd" and m.controller.gains == SEED_HARDWARE_GAINS
     assert (m.filter.method, m.filter.tolerance_m, m.filter.epsilon) == ("chord", 0.02, 0.01)
-    assert (m.trajectory.kind, m.trajectory.speed_m_s, m.trajectory.yaw_rad) == ("quintic", 0.5, 0.0)
+    assert (m.trajectory.kind, m.trajectory.speed_m_s, m.trajectory.yaw_rad) == ("quintic", 0.5, None)
     assert (m.trajectory.allocation, m.trajectory.time_scaling) == ("speed", "off")
     assert m.route.world is None
     assert (m.takeoff_speed_m_s, m.hold_s, m.land_speed_m_s, m.pose_timeout_s) == (0.5, 2.0, 0.3, 0.5)
