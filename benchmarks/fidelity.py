@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import socket
 import subprocess
 import sys
@@ -94,6 +95,7 @@ def variant(name: str, factor: float, seed: int, folder: Path) -> Path:
 
 
 def _fly_emulator(firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
+    shutil.rmtree(run_dir, ignore_errors=True)  # never read an earlier run's files
     args = [sys.executable, "-m", "flight", "fly", str(mission), "--vehicle", firmware.vehicle, "--autopilot",
             firmware.name, "--speed", "max", "--run-dir", str(run_dir)]
     if pose == "estimate":
@@ -119,6 +121,7 @@ def _free_udp_port() -> int:
 
 def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
     """One flight from a fresh firmware start; None if it did not complete."""
+    shutil.rmtree(run_dir, ignore_errors=True)
     running = start_firmware(firmware_dir, firmware, INSTANCES[firmware.name])
     try:
         timeout = 400.0
@@ -221,8 +224,12 @@ def steps(firmware_dir: Path, firmware: Firmware, out: Path) -> dict[str, Any]:
         path = variant(name, 1.0, 0, out / "missions")
         emu_dir = out / "emulator" / firmware.name / f"{name}-{pose}"
         fw_dir = out / "firmware" / firmware.name / f"{name}-{pose}"
-        _fly_emulator(firmware, path, emu_dir, pose)
-        _fly_firmware(firmware_dir, firmware, path, fw_dir, pose)
+        flown = {"emulator": _fly_emulator(firmware, path, emu_dir, pose),
+                 "firmware": _fly_firmware(firmware_dir, firmware, path, fw_dir, pose)}
+        failed = [side for side, summary in flown.items() if summary is None]
+        if failed:
+            print(f"{firmware.name:9s} {name}: the {' and '.join(failed)} flight did not complete; not measured", flush=True)
+            continue
         try:
             emu, emu_trace = measure_step(emu_dir, path)
             real, real_trace = measure_step(fw_dir, path)
@@ -232,7 +239,7 @@ def steps(firmware_dir: Path, firmware: Firmware, out: Path) -> dict[str, Any]:
         traces[name] = {"firmware": real_trace, "emulator": emu_trace}
         result[name] = {"firmware": real.as_dict(), "emulator": emu.as_dict()}
         print(f"{firmware.name:9s} {name:11s} rise time s: firmware {real.rise_time_s:.3f} emulator {emu.rise_time_s:.3f} "
-              f"(x{emu.rise_time_s / real.rise_time_s:.2f}); overshoot %: firmware {100 * real.overshoot:.1f} "
+              f"(x{emu.rise_time_s / max(real.rise_time_s, 1e-9):.2f}); overshoot %: firmware {100 * real.overshoot:.1f} "
               f"emulator {100 * emu.overshoot:.1f}; delay s: firmware {real.delay_s:.3f} emulator {emu.delay_s:.3f}",
               flush=True)
     _plot_steps(firmware, traces, out / f"steps_{firmware.name}.png")

@@ -32,6 +32,7 @@ EXCITATION_KINDS = ("roll_step", "climb_step")
 _KEYS = {"kind", "start_s", "duration_s", "amplitude_deg", "amplitude_m", "doublet"}
 _MAX_ROLL_DEG = 20.0
 _MAX_CLIMB_M = 1.0
+_MAX_ROLL_S = 1.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,8 +90,11 @@ def excitation_from_mapping(source: str, data: Any) -> ExcitationSpec | None:
     amplitude_key, other_key = ("amplitude_deg", "amplitude_m") if kind == "roll_step" else ("amplitude_m", "amplitude_deg")
     if other_key in data:
         raise ConfigError(source, f"excitation.{other_key}", f"does not apply to {kind}", f"give {amplitude_key} instead")
-    start = _number(source, "excitation.start_s", data.get("start_s"), minimum=0.0, strict=False)
-    duration = _number(source, "excitation.duration_s", data.get("duration_s"), minimum=0.0, strict=True, maximum=30.0)
+    # The level a step starts from is read off the half second before it.
+    start = _number(source, "excitation.start_s", data.get("start_s"), minimum=0.5, strict=False)
+    # A roll step pushes the vehicle sideways open loop (6 deg: 1 m/s^2): 1.5 s of 20 deg moves it 4 m.
+    longest = _MAX_ROLL_S if kind == "roll_step" else 30.0
+    duration = _number(source, "excitation.duration_s", data.get("duration_s"), minimum=0.0, strict=True, maximum=longest)
     limit = _MAX_ROLL_DEG if kind == "roll_step" else _MAX_CLIMB_M
     amplitude = _number(source, f"excitation.{amplitude_key}", data.get(amplitude_key), minimum=-limit, strict=False,
                         maximum=limit)

@@ -132,16 +132,27 @@ def make_flight_plan(mission: Mission, *, planner: str | None = None) -> FlightP
     trajectory, waypoints, repairs = _fit(mission, waypoints, times, grid, path)
     if grid is not None:
         _check_vertical_legs(src, grid, waypoints, planned=route is not None)
-    _check_excitation(mission, trajectory.duration_s)
+    _check_excitation(mission, trajectory)
     return FlightPlan(trajectory, waypoints, world, route, grid, repairs, time.perf_counter() - started)
 
 
-def _check_excitation(mission: Mission, duration_s: float) -> None:
-    """An identification step must be over before the vehicle lands."""
+def _check_excitation(mission: Mission, trajectory: Trajectory) -> None:
+    """An identification step must be over before the vehicle lands, and a climb step stay in the volume."""
     excitation = mission.excitation
     if excitation is None:
         return
+    duration_s = trajectory.duration_s
     end = duration_s + mission.hold_s
+    if excitation.kind == "climb_step":
+        # The lifted (or lowered) reference must stay inside the flight volume and 0.2 m off its floor.
+        z_low, z_high = mission.vehicle.flight_volume_m[4], mission.vehicle.flight_volume_m[5]
+        for t in np.linspace(excitation.start_s, min(excitation.end_s, end), 20):
+            z = trajectory.sample(min(t, duration_s)).position_m[2]
+            if not z_low + 0.2 <= z + excitation.amplitude <= z_high:
+                raise ConfigError(str(mission.source), "excitation.amplitude_m",
+                                  f"lifts the reference to z = {z + excitation.amplitude:.2f} m at {t:.1f} s, outside "
+                                  f"{z_low + 0.2:g}..{z_high:g} m (the flight volume, 0.2 m off its floor)",
+                                  "use a smaller step, or step where the mission flies higher")
     if excitation.end_s > end:
         raise ConfigError(str(mission.source), "excitation.start_s",
                           f"the step ends at {excitation.end_s:g} s of the mission, after it lands at {end:g} s "

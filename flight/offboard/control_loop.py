@@ -41,6 +41,9 @@ _LIFTOFF_LEAD_M = 0.05
 _TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
 _TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step
 _TRACKING = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOLD})  # phases that pursue a mission reference
+_MISSION = frozenset({Phase.TRACK, Phase.HOLD})  # phases an excitation acts in
+_WATCHED = _TRACKING | {Phase.LAND}  # phases the frozen-pose watch runs in (a mission ends only in _TRACKING)
+_FROZEN_MOVE_M = 0.02  # a pose that moved less than this while the commands asked for 1 m/s or more is frozen
 _TAKEOFF_CLIMB_M = 0.3  # a take-off to a first waypoint this far above the floor turns on the way up  # before lift-off, the reference climbs at most this far above the vehicle
 
 
@@ -108,7 +111,7 @@ class ControlLoop(FlightState):
         if self._heading_rad is not None:
             sample = dataclasses.replace(sample, yaw_rad=self._heading_rad)
         excitation = self._config.excitation
-        if excitation is not None and self._t0 is not None:
+        if excitation is not None and self._t0 is not None and phase in _MISSION:
             dz = excitation.height_offset_m(t)
             if dz:
                 x, y, z = sample.position_m
@@ -160,7 +163,9 @@ class ControlLoop(FlightState):
         else:
             command = self._controller.update(state, reference)
             excitation = self._config.excitation
-            if excitation is not None and self._t0 is not None:
+            if excitation is not None and self._t0 is not None and phase in _MISSION:
+                # Only while the mission runs: a landing begun early (geofence, failsafe,
+                # interrupt) must not keep rolling the vehicle.
                 roll = excitation.roll_rad(now - self._t0)
                 if roll is not None:
                     # The roll step replaces the controller's roll; the thrust grows so that its
@@ -168,7 +173,7 @@ class ControlLoop(FlightState):
                     scale = math.cos(command.roll_rad) / math.cos(roll)
                     command = dataclasses.replace(command, roll_rad=roll, thrust_n=min(
                         command.thrust_n * scale, self._vehicle.max_thrust_n))
-        if phase in _TRACKING and self._airborne:
+        if phase in _WATCHED and self._airborne:
             self._watch_saturation(now, state, reference, command.saturated)
             if self.phase is Phase.FAILSAFE_LAND:
                 self._failsafe_descent(now, state)
@@ -238,15 +243,20 @@ class ControlLoop(FlightState):
         stronger than the vehicle changes it too, backwards), and the flight fails safe
         as on a lost pose (level, descend, the autopilot's land mode). A pose that follows, but
         not far enough (wind beyond the vehicle, a failing motor), ends the mission after
-        ``saturated_abort_s``: the vehicle lands from where its pose is.
+        ``saturated_abort_s``: the vehicle lands from where its pose is. A wind that holds the
+        vehicle exactly still at its limit looks, from here, like a frozen pose, and is treated
+        as one. The frozen check also runs through the landing; in ArduPilot's climb-rate thrust
+        mode no acceleration is expected of the commands, so it never fires there.
         """
         if not saturated:
             self._saturated_since = None
             return
         vx, vy, _ = state.velocity_m_s
+        px, py, _ = state.position_m
         if self._saturated_since is None:
             self._saturated_since, self._saturated_last_s = now, now
             self._saturated_v0, self._saturated_dv = (vx, vy), (0.0, 0.0)
+            self._saturated_p0 = (px, py)
             return
         ax, ay, _ = self._input_acceleration  # what the last command was expected to do
         dt, self._saturated_last_s = now - self._saturated_last_s, now
@@ -256,9 +266,12 @@ class ControlLoop(FlightState):
         asked = math.hypot(dvx, dvy)
         config = self._config
         if held >= config.saturated_watch_s and asked >= 1.0:
-            # Any change counts, the wrong way too: a wind stronger than the vehicle pushes the pose back.
+            # Any change counts, the wrong way too: a wind stronger than the vehicle pushes the pose
+            # back. A pose frozen while the vehicle moved fast loses its speed (the filter's decays)
+            # but stays where it was: that counts as frozen too.
             gained = math.hypot(vx - self._saturated_v0[0], vy - self._saturated_v0[1])
-            if gained < 0.1 * asked:
+            moved = math.hypot(px - self._saturated_p0[0], py - self._saturated_p0[1])
+            if gained < 0.1 * asked or moved < _FROZEN_MOVE_M:
                 assert self._profile is not None
                 self._event(f"failsafe: for {held:.1f} s the commands sat at the vehicle's limit asking "
                             f"{asked:.1f} m/s more speed and the pose's speed changed by {gained:.2f} m/s: it does not answer "
@@ -271,7 +284,7 @@ class ControlLoop(FlightState):
                 return
         p = state.position_m
         error = math.dist(p, reference.position_m)
-        if held < config.saturated_abort_s or error < config.saturated_abort_error_m:
+        if self.phase not in _TRACKING or held < config.saturated_abort_s or error < config.saturated_abort_error_m:
             return
         self._event(f"failsafe: the commands sat at the vehicle's tilt or thrust limit for {held:.1f} s with the pose "
                     f"{error:.2f} m from the reference at {format_point(reference.position_m)}: the vehicle cannot "
@@ -279,7 +292,7 @@ class ControlLoop(FlightState):
         self._count("cannot_follow")
         self._saturated_since = None
         self._outcome_after_landing = Outcome.CANNOT_FOLLOW
-        self._start_landing(dataclasses.replace(reference, position_m=(p[0], p[1], max(p[2], 0.0))))
+        self._start_landing(dataclasses.replace(reference, position_m=(p[0], p[1], max(p[2], self._floor_z_m))))
 
     def _wait_for_liftoff(self, now: float, state: EstimatedState) -> None:
         """Until the vehicle leaves the floor, the reference waits for it.

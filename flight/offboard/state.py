@@ -141,6 +141,7 @@ class FlightState:
         self._heading_rad: float | None = None  # the take-off heading, flown where the mission names none
         self._saturated_last_s = 0.0
         self._saturated_v0: tuple[float, float] = (0.0, 0.0)  # horizontal velocity then, m/s
+        self._saturated_p0: tuple[float, float] = (0.0, 0.0)  # horizontal position then, m
         self._saturated_dv: tuple[float, float] = (0.0, 0.0)  # speed the commands asked for since, m/s
         self._takeoff_yaw = (0.0, 0.0)  # heading at the start of the take-off, and the turn to the mission's
         self._seen_offboard = False

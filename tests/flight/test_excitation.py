@@ -47,6 +47,8 @@ def test_that_a_climb_step_lifts_the_reference_for_its_duration_only() -> None:
     ({"amplitude_m": 0.5}, "excitation.amplitude_m", "does not apply"),
     ({"wobble": 1}, "excitation.wobble", "unknown key"),
     ({"doublet": "yes"}, "excitation.doublet", "true or false"),
+    ({"duration_s": 2.0}, "excitation.duration_s", "<= 1.5"),
+    ({"start_s": 0.2}, "excitation.start_s", ">= 0.5"),
 ])
 def test_that_a_bad_excitation_names_its_field_and_a_fix(change: dict[str, Any], field: str, words: str) -> None:
     data = {**ROLL, **change}
@@ -67,3 +69,15 @@ def test_that_a_step_outlasting_the_mission_is_refused_before_anything_flies(tmp
     with pytest.raises(ConfigError) as caught:
         make_flight_plan(load_mission(path))
     assert caught.value.field == "excitation.start_s" and "after it lands at 6 s" in str(caught.value)
+
+
+def test_that_a_climb_step_out_of_the_flight_volume_is_refused_before_anything_flies(tmp_path: Path) -> None:
+    # Fixture: the climb step mission (hover at 1.0 m), stepped down 0.9 m: 0.1 m above the floor
+    raw = yaml.safe_load((Path(__file__).resolve().parents[2] / "missions/identification/climb_step.yaml").read_text())
+    raw["excitation"]["amplitude_m"] = -0.9
+    path = tmp_path / "low.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    # Test / Assert
+    with pytest.raises(ConfigError) as caught:
+        make_flight_plan(load_mission(path))
+    assert caught.value.field == "excitation.amplitude_m" and "z = 0.10 m" in str(caught.value)
