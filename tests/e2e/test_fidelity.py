@@ -50,21 +50,22 @@ def test_that_the_emulator_flavour_answers_a_step_as_the_firmware_did(
                f"{recorded['rise_time_s']:.3f} s / {100 * recorded['overshoot']:.1f} %"
     assert response.rise_time_s == pytest.approx(recorded["rise_time_s"], rel=0.2), measured
     assert abs(response.overshoot - recorded["overshoot"]) <= max(0.2 * recorded["overshoot"], 0.02), measured
+    if firmware == "px4" and step == "roll_step":
+        # PX4's 50 ms between a setpoint and its attitude loop (the wandering estimate moves the start by a tick or so)
+        assert abs(response.delay_s - recorded["delay_s"]) < 0.04, measured
 
 
 def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_roll_step(
         fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
-    # Fixture: the same flight with --firmware-model off: the airframe alone answers 50 ms earlier.
+    # Fixture: the roll step with --firmware-model off: the airframe alone answers 50 ms early
+    # (with the model, the parametrized test above holds the delay to the firmware's).
     mission = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
     spec = mission.excitation
     assert spec is not None
     # Test
-    summary_with, run_with = fly_lockstep(mission, pose_source="autopilot")
-    summary_without, run_without = fly_lockstep(mission, pose_source="autopilot", emulator_args=("--firmware-model", "off"))
-    # Assert: the delay to 10 % is the model's (firmware 0.136 s)
-    assert summary_with["completed"] and summary_without["completed"]
-    delays = [step_of_samples(read_samples(d / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
-                              spec.amplitude, spec.duration_s).delay_s for d in (run_with, run_without)]
-    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
-    assert abs(delays[0] - recorded) < 0.04, delays  # the wandering estimate moves the start by a few ticks
-    assert delays[1] < recorded - 0.04, delays
+    summary, run_dir = fly_lockstep(mission, pose_source="autopilot", emulator_args=("--firmware-model", "off"))
+    # Assert
+    assert summary["completed"], summary["events"][-10:]
+    delay = step_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
+                            spec.amplitude, spec.duration_s).delay_s
+    assert delay < RECORDED["px4"]["roll_step"]["delay_s"] - 0.04, delay
