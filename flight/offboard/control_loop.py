@@ -13,7 +13,7 @@ from flight.control.controllers import AttitudeCommand
 from flight.control.estimation import EstimatedState
 from flight.frames import roll_pitch
 from flight.mavlink.autopilots import climb_rate_thrust
-from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE
+from flight.mavlink.events import MAV_CMD_COMPONENT_ARM_DISARM
 from flight.offboard.preflight import (
     format_fence,
     format_point,
@@ -132,10 +132,7 @@ class ControlLoop(FlightState):
             self._failsafe_descent(now, state)
             return
         if state.age_s > self._config.pose_timeout_s:
-            assert self._profile is not None
-            self._event(f"failsafe: no pose for {state.age_s:.3f} s; switching the autopilot to {self._profile.land_mode_name}")
-            self._enter(Phase.FAILSAFE_LAND)
-            self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+            self._enter_failsafe_land(f"no pose for {state.age_s:.3f} s")
             self._failsafe_descent(now, state)
             return
         fence = self._fence
@@ -272,15 +269,11 @@ class ControlLoop(FlightState):
             gained = math.hypot(vx - self._saturated_v0[0], vy - self._saturated_v0[1])
             moved = math.hypot(px - self._saturated_p0[0], py - self._saturated_p0[1])
             if gained < 0.1 * asked or moved < _FROZEN_MOVE_M:
-                assert self._profile is not None
-                self._event(f"failsafe: for {held:.1f} s the commands sat at the vehicle's limit asking "
-                            f"{asked:.1f} m/s more speed and the pose's speed changed by {gained:.2f} m/s: it does not answer "
-                            f"(a frozen estimate); levelling, descending, switching the autopilot to "
-                            f"{self._profile.land_mode_name}")
-                self._count("unanswered_commands")
                 self._saturated_since = None
-                self._enter(Phase.FAILSAFE_LAND)
-                self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+                self._enter_failsafe_land(
+                    f"for {held:.1f} s the commands sat at the vehicle's limit asking {asked:.1f} m/s more speed and "
+                    f"the pose's speed changed by {gained:.2f} m/s: it does not answer (a frozen estimate); levelling, descending")
+                self._count("unanswered_commands")
                 return
         p = state.position_m
         error = math.dist(p, reference.position_m)

@@ -339,12 +339,8 @@ class PhaseSteps(ControlLoop):
         # Still in the air long after the descent should have ended (a true mass far
         # from the believed one, ground effect, a land detector that disagrees): let
         # the autopilot land.
-        assert self._profile is not None
-        self._event(f"failsafe: not landed {self._config.land_timeout_s:g} s after the descent; switching the "
-                    f"autopilot to {self._profile.land_mode_name}")
         self._failsafe_outcome = self._outcome_after_landing
-        self._enter(Phase.FAILSAFE_LAND)
-        self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+        self._enter_failsafe_land(f"not landed {self._config.land_timeout_s:g} s after the descent")
 
     def _land(self, now: float) -> None:
         if self._landed_state == 1 or self._looks_landed(now):

@@ -201,6 +201,14 @@ class FlightState:
         self._pending = _Pending(command, params, self._now)
         self._link.queue_command(command, params)
 
+    def _enter_failsafe_land(self, reason: str) -> None:
+        """Hand the vehicle to the autopilot's land mode: says why (``reason``, ending where the sentence
+        goes on), enters FAILSAFE_LAND and asks for the mode; the loop then levels and descends."""
+        assert self._profile is not None
+        self._event(f"failsafe: {reason}; switching the autopilot to {self._profile.land_mode_name}")
+        self._enter(Phase.FAILSAFE_LAND)
+        self._send_command(MAV_CMD_DO_SET_MODE, self._profile.land_mode)
+
     def _command_state(self) -> int | None:
         """The pending command's MAV_RESULT once acknowledged (IN_PROGRESS waits on); resends on timeout.
 
