@@ -14,8 +14,10 @@ It is pure (files are read by the caller's loaders), so ``flight plan`` and
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -69,6 +71,32 @@ class FlightPlan:
     grid: OccupancyGrid | None
     repairs: int
     build_time_s: float
+
+    def path_check(self) -> Callable[[NDArray[np.float64]], str | None] | None:
+        """The map's word on a path flown outside the trajectory (the take-off from where the
+        vehicle rests): why a polyline of ``(N, 3)`` corners, ENU m, would come closer to an
+        obstacle than the route's margin, or None; ``None`` when the mission has no map.
+
+        The first corner may rest on the floor, which the grid takes as a wall: the check of
+        the first leg starts where the margin above the floor ends, as the plan's own
+        take-off column does (``_check_vertical_legs``)."""
+        grid = self.grid
+        if grid is None:
+            return None
+        tolerance = grid.move_tolerance_m(26)
+        floor = grid.origin_m[2] + grid.margin_m + tolerance
+
+        def check(corners_m: NDArray[np.float64]) -> str | None:
+            points = np.array(corners_m, dtype=float)
+            points[0, 2] = max(points[0, 2], min(floor, points[1, 2]))
+            for a, b in itertools.pairwise(points):
+                if not grid.segment_is_free(a, b, tolerance_m=tolerance):
+                    gap = grid.segment_clearance_m(a, b, horizon_m=grid.margin_m)
+                    return (f"passes {gap:.2f} m from an obstacle between ({a[0]:.3f}, {a[1]:.3f}, {a[2]:.3f}) and "
+                            f"({b[0]:.3f}, {b[1]:.3f}, {b[2]:.3f}) m (the route's margin is {grid.margin_m:g} m)")
+            return None
+
+        return check
 
     def to_json(self, mission: Mission, samples: int | None = None) -> dict[str, Any]:
         """The ``flight plan --json`` document."""

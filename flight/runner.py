@@ -41,7 +41,7 @@ from flight.mavlink.transport import BUSY_POLL_AVAILABLE, Transport, UdpTranspor
 from flight.metrics import tracking_errors
 from flight.mission import Mission
 from flight.offboard.clock import VehicleClock
-from flight.offboard.config import FlightConfig, SafetyOptions
+from flight.offboard.config import FlightConfig, PathCheck, SafetyOptions
 from flight.offboard.machine import OffboardFlight
 from flight.offboard.result import SAMPLE_COLUMNS, FlightResult, Phase
 from flight.offboard.sinks import FlightSink
@@ -325,12 +325,12 @@ def fly(
                     if emulator.handoff == "busy-poll":
                         udp.busy_poll_s = BUSY_POLL_S
                     result = _fly_over(mission, trajectory, udp, options, tlog_file, wall_origin_us, on_tick, on_flight,
-                                       flight_sinks, fence)
+                                       flight_sinks, fence, plan.path_check())
             else:
                 assert options.connect is not None
                 transport = open_transport(options.connect)
                 result = _fly_over(mission, trajectory, transport, options, tlog_file, wall_origin_us, on_tick, on_flight,
-                                   flight_sinks, fence)
+                                   flight_sinks, fence, plan.path_check())
         runlog.finish(result)
     finally:
         runlog.close()
@@ -359,7 +359,7 @@ def _fly_over(
     mission: Mission, trajectory: Trajectory, transport: Transport, options: RunOptions, tlog_file: Any,
     wall_origin_us: int, on_tick: Callable[[Phase, float, float, float], None] | None,
     on_flight: Callable[[OffboardFlight], None] | None, sinks: Sequence[FlightSink],
-    fence: tuple[float, ...] | None = None,
+    fence: tuple[float, ...] | None = None, path_check: PathCheck | None = None,
 ) -> FlightResult:
     wall_start = time.monotonic()
     # Real time runs on the vehicle's clock (its telemetry's stamps), expected to
@@ -381,7 +381,8 @@ def _fly_over(
         source = "mocap"
     link = MavlinkLink(transport, tlog=TlogWriter(tlog_file, stamp), signing_key=key, pose_transport=pose_transport)
     safety = SafetyOptions(autopilot=options.autopilot, pose_source=source, forward_mocap=options.forward_mocap,
-                           dry_run=options.dry_run, geofence_m=fence, ardupilot_thrust=options.ardupilot_thrust)  # type: ignore[arg-type]
+                           dry_run=options.dry_run, geofence_m=fence,  # type: ignore[arg-type]
+                           ardupilot_thrust=options.ardupilot_thrust, path_check=path_check)
     config = FlightConfig(
         pose_timeout_s=mission.pose_timeout_s,
         hold_s=mission.hold_s,

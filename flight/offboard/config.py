@@ -3,11 +3,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
 
 from flight.excitation import ExcitationSpec
 
-__all__ = ["FlightConfig", "SafetyOptions"]
+__all__ = ["FlightConfig", "PathCheck", "SafetyOptions"]
+
+PathCheck = Callable[[NDArray[np.float64]], "str | None"]
+"""The map's word on a path, ``(N, 3)`` corners ENU m: why it would hit an obstacle, or None."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +105,10 @@ class SafetyOptions:
     ardupilot_thrust:
         ``thrust`` (set GUID_OPTIONS bit 3) or ``climb_rate`` (keep
         ArduPilot's default meaning and map to it).
+    path_check:
+        The mission's map, asked before arming whether the take-off from where
+        the vehicle rests is clear (:mod:`flight.offboard.takeoff`); ``None``
+        when the mission has no map.
     """
 
     autopilot: str = "auto"
@@ -106,3 +117,4 @@ class SafetyOptions:
     dry_run: bool = False
     geofence_m: tuple[float, float, float, float, float, float] | None = None
     ardupilot_thrust: str = "thrust"
+    path_check: PathCheck | None = None

@@ -5,6 +5,7 @@ the thrust mapping, the lift-off gate, the failsafe descent and the samples row.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -29,6 +30,7 @@ from flight.offboard.result import (
     Phase,
 )
 from flight.offboard.state import FlightState
+from flight.offboard.takeoff import CLIMB_M, describe_takeoff, takeoff_waypoints
 from flight.trajectory.piecewise import Setpoint
 from flight.trajectory.polynomials import quintic
 from flight.vehicle import GRAVITY_M_S2
@@ -37,14 +39,13 @@ __all__ = ["ControlLoop"]
 
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
 _LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
-_LIFTOFF_LEAD_M = 0.05
+_LIFTOFF_LEAD_M = 0.05  # before lift-off, the reference climbs at most this far above the vehicle
 _TAKEOFF_YAW_RATE_RAD_S = 0.5  # the largest yaw rate of the take-off's turn to the mission heading
 _TAKEOFF_YAW_STEP_RAD = 0.05  # smaller turns are taken as a step
 _TRACKING = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOLD})  # phases that pursue a mission reference
 _MISSION = frozenset({Phase.TRACK, Phase.HOLD})  # phases an excitation acts in
 _WATCHED = _TRACKING | {Phase.LAND}  # phases the frozen-pose watch runs in (a mission ends only in _TRACKING)
 _FROZEN_MOVE_M = 0.02  # a pose that moved less than this while the commands asked for 1 m/s or more is frozen
-_TAKEOFF_CLIMB_M = 0.3  # a take-off to a first waypoint this far above the floor turns on the way up  # before lift-off, the reference climbs at most this far above the vehicle
 
 
 class ControlLoop(FlightState):
@@ -64,7 +65,6 @@ class ControlLoop(FlightState):
         state = self._estimator.estimate(now)
         start = state.position_m
         first = self._trajectory.waypoints_m[0]
-        distance = math.dist(start, first)
         mission_yaw = self._trajectory.sample(0.0).yaw_rad
         if self._config.hold_heading:
             self._heading_rad = mission_yaw = state.yaw_rad
@@ -72,14 +72,22 @@ class ControlLoop(FlightState):
         # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
         # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
         turn = math.remainder(mission_yaw - state.yaw_rad, math.tau)
-        climbs = first[2] - self._floor_z_m > _TAKEOFF_CLIMB_M
+        climbs = first[2] - self._floor_z_m > CLIMB_M  # a take-off this high turns on the way up
         if abs(turn) < _TAKEOFF_YAW_STEP_RAD or not climbs:
             # A small step is no spin; and a take-off that stays on the floor (the seed's hover
             # starts at z = 0) must not idle there turning: PX4 disarms a vehicle armed on the
             # ground that does not lift off. On the floor a step in heading throws nothing.
             turn = 0.0
-        duration = max(distance / self._config.takeoff_speed_m_s, 1.0, 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S)
-        self._takeoff = quintic(np.array([start, first]), [duration], yaw_rad=mission_yaw)
+        corners = takeoff_waypoints(start, first, self._floor_z_m)
+        speed = self._config.takeoff_speed_m_s
+        legs = np.array([max(float(np.linalg.norm(b - a)) / speed, 1.0) for a, b in itertools.pairwise(corners)])
+        turn_s = 1.875 * abs(turn) / _TAKEOFF_YAW_RATE_RAD_S
+        if legs.sum() < turn_s:
+            legs *= turn_s / legs.sum()
+        self._takeoff = quintic(corners, legs, yaw_rad=mission_yaw)
+        said = describe_takeoff(corners)
+        if said:
+            self._event(said)
         self._takeoff_yaw = (state.yaw_rad, turn)
         self._enter(Phase.TAKEOFF)
 

@@ -31,6 +31,7 @@ from flight.offboard.state import (
     _MAV_RESULT_ACCEPTED,
     _MAV_RESULT_TEMPORARILY_REJECTED,
 )
+from flight.offboard.takeoff import takeoff_waypoints
 
 __all__ = ["PhaseRule", "PhaseSteps"]
 
@@ -235,7 +236,9 @@ class PhaseSteps(ControlLoop):
             state.position_m, self._stats, vehicle=self._vehicle, trajectory=self._trajectory, fence=self._fence,
             status=self._sys_status, expected_rate_hz=cfg.expected_pose_rate_hz,
             min_rate_fraction=cfg.min_pose_rate_fraction, max_jump_m=cfg.max_pose_jump_m,
-            min_battery_pct=cfg.min_battery_pct)
+            min_battery_pct=cfg.min_battery_pct,
+            takeoff_m=takeoff_waypoints(state.position_m, self._trajectory.waypoints_m[0], self._floor_z_m),
+            path_check=self._safety.path_check)
         for text in passed:
             self._event(text)
         if why is not None:

@@ -15,7 +15,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+from numpy.typing import NDArray
+
 from flight.mavlink.events import SysStatus
+from flight.offboard.config import PathCheck
 from flight.trajectory.piecewise import Trajectory
 from flight.vehicle import VehicleProfile
 
@@ -107,8 +111,13 @@ def preflight_checks(
     position_m: tuple[float, float, float], stats: PoseStreamStats, *, vehicle: VehicleProfile,
     trajectory: Trajectory, fence: Fence | None, status: SysStatus | None, expected_rate_hz: float,
     min_rate_fraction: float, max_jump_m: float, min_battery_pct: float,
+    takeoff_m: NDArray[np.float64] | None = None, path_check: PathCheck | None = None,
 ) -> tuple[str | None, list[str]]:
-    """Every check before arming: ``(the first failure or None, the events of the checks that passed)``."""
+    """Every check before arming: ``(the first failure or None, the events of the checks that passed)``.
+
+    ``takeoff_m`` is the take-off's path from where the vehicle rests (its corners), checked
+    against the fence and, with ``path_check``, against the mission's map.
+    """
     events: list[str] = []
     rate = stats.rate_hz
     if rate is not None:
@@ -132,7 +141,17 @@ def preflight_checks(
             p = trajectory.sample(trajectory.duration_s * i / (n - 1)).position_m
             if not inside_fence(fence, p):
                 return f"the trajectory leaves the geofence {format_fence(fence)} at {format_point(p)}", events
+        for p in () if takeoff_m is None else takeoff_m:
+            if not inside_fence(fence, p):
+                return f"the take-off leaves the geofence {format_fence(fence)} at {format_point(p)}", events
         events.append(f"preflight: trajectory inside the geofence {format_fence(fence)}")
+    if takeoff_m is not None and path_check is not None:
+        blocked = path_check(takeoff_m)
+        if blocked is not None:
+            return (f"the take-off from where the vehicle rests, {format_point(takeoff_m[0])}, to the first waypoint "
+                    f"{format_point(takeoff_m[-1])} {blocked}; place the vehicle on the floor under the first waypoint "
+                    "(the mission's route.start or route.waypoints[0])"), events
+        events.append("preflight: take-off path clear of the map's obstacles")
     if status is not None and status.battery_remaining_pct >= 0:
         if status.battery_remaining_pct < min_battery_pct:
             return f"battery at {status.battery_remaining_pct} % (minimum {min_battery_pct:g} %)", events

@@ -25,12 +25,14 @@ pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
 MISSIONS = REPO_ROOT / "missions"
 
-# The seed's Table I rows (flight.metrics) of the missions flown here; window_astar is planned and
-# has no row: it must complete.
+# The seed's Table I rows (flight.metrics) of the missions flown here; under_astar is planned and
+# has no row: it must complete. It starts above the origin, where both simulators rest their vehicle
+# (a planned mission starting elsewhere takes off straight up where the vehicle rests, and the
+# window world's wall stands at x = 0: the take-off's check refuses it there).
 SEED_TABLE_I: dict[str, tuple[float, float, float] | None] = {
     **{name: SEED_ROWS[name] for name in ("hover", "go2waypoint", "trajectory1", "trajectory2",
                                            "trajectory3_helix_slow", "trajectory4_zigzag_quintic")},
-    "window_astar": None,
+    "under_astar": None,
 }
 
 # PX4 SIH's estimate takes its height from GNSS by default (EKF2_HGT_REF 1), which rests 0.2-0.7 m

@@ -23,7 +23,7 @@ from flight.trajectory.timing import check_feasibility
 from tests.box_geometry import point_box_distances
 
 MISSIONS = Path(__file__).resolve().parents[2] / "missions"
-PLANNED = ["maze_astar", "forest_astar", "window_astar", "over_under_astar"]
+PLANNED = ["maze_astar", "forest_astar", "window_astar", "over_under_astar", "under_astar"]
 
 
 @pytest.fixture
