@@ -10,7 +10,9 @@ firmware answers with no overshoot cannot be matched within 20 % of nothing).
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import statistics
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -50,22 +52,41 @@ def test_that_the_emulator_flavour_answers_a_step_as_the_firmware_did(
                f"{recorded['rise_time_s']:.3f} s / {100 * recorded['overshoot']:.1f} %"
     assert response.rise_time_s == pytest.approx(recorded["rise_time_s"], rel=0.2), measured
     assert abs(response.overshoot - recorded["overshoot"]) <= max(0.2 * recorded["overshoot"], 0.02), measured
-    if firmware == "px4" and step == "roll_step":
-        # PX4's 50 ms between a setpoint and its attitude loop (the wandering estimate moves the start by a tick or so)
-        assert abs(response.delay_s - recorded["delay_s"]) < 0.04, measured
+
+
+def _px4_roll_delays(fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], *emulator_args: str) -> list[float]:
+    """The PX4 flavour's delay (step to 10 %) of the roll step on seeds 0-4, on its estimate.
+
+    One flight's delay is the time its roll crosses a threshold 0.6 deg above where it stood:
+    the wandering estimate has the controller rolling a little either way at the step, which
+    moved one seed's delay from 0.15 to 0.22 s with nothing changed but the take-off before it.
+    Five seeds' median stands still where one flight does not."""
+    base = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    spec = base.excitation
+    assert spec is not None
+    delays = []
+    for seed in range(5):
+        mission = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, seed=seed))
+        summary, run_dir = fly_lockstep(mission, autopilot="px4", pose_source="autopilot", emulator_args=emulator_args)
+        assert summary["completed"], summary["events"][-10:]
+        delays.append(step_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
+                                      spec.amplitude, spec.duration_s).delay_s)
+    return delays
+
+
+def test_that_the_px4_flavour_delays_a_roll_step_as_the_firmware_did(
+        fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
+    # Fixture / Test: PX4's 50 ms between a setpoint and its attitude loop, modelled
+    delays = _px4_roll_delays(fly_lockstep)
+    # Assert
+    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
+    assert abs(statistics.median(delays) - recorded) < 0.04, (delays, recorded)
 
 
 def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_roll_step(
         fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
-    # Fixture: the roll step with --firmware-model off: the airframe alone answers 50 ms early
-    # (with the model, the parametrized test above holds the delay to the firmware's).
-    mission = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
-    spec = mission.excitation
-    assert spec is not None
-    # Test
-    summary, run_dir = fly_lockstep(mission, pose_source="autopilot", emulator_args=("--firmware-model", "off"))
+    # Fixture / Test: the roll step with --firmware-model off: the airframe alone answers 50 ms early
+    delays = _px4_roll_delays(fly_lockstep, "--firmware-model", "off")
     # Assert
-    assert summary["completed"], summary["events"][-10:]
-    delay = step_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
-                            spec.amplitude, spec.duration_s).delay_s
-    assert delay < RECORDED["px4"]["roll_step"]["delay_s"] - 0.04, delay
+    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
+    assert statistics.median(delays) < recorded - 0.04, (delays, recorded)
