@@ -186,7 +186,13 @@ def test_that_a_ground_station_going_away_under_fs_gcs_enable_takes_the_vehicle_
     firmware: Any, start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:
     # Fixture: ArduCopter with its GCS failsafe on; MAVProxy (system 255, MAV_GCS_SYSID) on SERIAL1.
-    running = start_firmware_instance(firmware, extra_args=["--param", "FS_GCS_ENABLE=1"])
+    #   FS_GCS_TIMEOUT counts simulated seconds, and MAVProxy beats once a wall second: at the
+    #   default 5 s the failsafe came and went between its heartbeats at a 10x speed-up, and once
+    #   (on a busy machine) it was on as the stack armed, and ArduCopter disarmed on the floor.
+    #   Two wall seconds of silence it is.
+    timeout = max(5, round(2.0 * firmware.speed))
+    running = start_firmware_instance(firmware, extra_args=["--param", "FS_GCS_ENABLE=1",
+                                                            "--param", f"FS_GCS_TIMEOUT={timeout}"])
     timeout_s = 15.0 + 2.0 * (50.0 + 36.0 + 30.0) / running.speed
     flight = _Flight(running, MISSION, tmp_path / "run", timeout_s)
     deadline = time.monotonic() + 30.0
