@@ -185,6 +185,15 @@ def _last_rows(path: Path) -> list[list[float]]:
     return [[float(v) for v in line.split(",")] for line in tail.split("\n")[1:-1] if not line.startswith("t_s")]
 
 
+def _events_tail(run_dir: Path, n: int = 25) -> str:
+    """The run's last events (events.jsonl), which say why a flight ended."""
+    try:
+        lines = (run_dir / "events.jsonl").read_text(encoding="utf-8").splitlines()[-n:]
+    except OSError as exc:
+        return f"(no events: {exc})"
+    return "events:\n" + "\n".join(lines)
+
+
 def test_that_the_firmware_lands_and_disarms_after_the_offboard_process_flying_through_loss_is_killed(
     firmware: Firmware, start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:
@@ -198,7 +207,8 @@ def test_that_the_firmware_lands_and_disarms_after_the_offboard_process_flying_t
             deadline = time.monotonic() + 15.0 + 2.0 * (READY_S[firmware.name] + 10.0) / running.speed
             killed = False
             while time.monotonic() < deadline:
-                assert proc.poll() is None, f"flight fly ended early ({proc.returncode}):\n{log.read_text()[-3000:]}"
+                assert proc.poll() is None, f"flight fly ended early ({proc.returncode}):\n{log.read_text()[-3000:]}" \
+                                            f"\n{_events_tail(run_dir)}"
                 rows = _last_rows(run_dir / "samples.csv")
                 if watch is None and rows:
                     watch = Watch(running)  # the stack is connected: ArduCopter's SERIAL1 is open now
