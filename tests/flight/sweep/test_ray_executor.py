@@ -13,7 +13,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -28,6 +30,9 @@ from flight.sweep.job import RESULT_COLUMNS, FlightJob
 from tests.flight.sweep.ray_cluster import LocalCluster, start_local_cluster
 from tests.flight.sweep.short_mission import short_hover_job
 
+# Under pytest-xdist the module's tests share one worker, and so one cluster.
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 def _ray_or_skip() -> None:
     try:
@@ -40,12 +45,15 @@ def _ray_or_skip() -> None:
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
+def cluster() -> Iterator[LocalCluster]:
     """A fresh loopback head with 2 CPUs; this process joins it as the driver."""
     _ray_or_skip()
     from ray._private import ray_constants
 
-    running = start_local_cluster(tmp_path_factory.mktemp("ray"), cpus=2)
+    # A short folder: Ray's Unix sockets live under it, at most 107 bytes a path, and a pytest-xdist
+    # worker's basetemp (.../popen-gw1/) made them longer than that.
+    folder = Path(tempfile.mkdtemp(prefix="ray-"))
+    running = start_local_cluster(folder, cpus=2)
     with pytest.MonkeyPatch.context() as mp:
         for name, value in running.env.items():
             mp.setenv(name, value)
@@ -56,6 +64,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalCluster]:
             yield running
         finally:
             running.stop()
+            shutil.rmtree(folder, ignore_errors=True)
     assert running.pids() == [], "the cluster left processes behind"
 
 
