@@ -24,6 +24,8 @@ never flown again.  ``trials`` counts finished trials (not interrupted ones).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import math
 import shutil
@@ -95,11 +97,27 @@ def _sampler(spec: TuneSpec) -> optuna.samplers.BaseSampler:
     return optuna.samplers.TPESampler(seed=spec.sampler_seed)
 
 
+_FINGERPRINT = "spec_fingerprint"
+
+
+def spec_fingerprint(spec: TuneSpec) -> str:
+    """The SHA-256 of what a trial's score depends on: the missions (as read), seeds, fixed values,
+    params, start, sampler and its seed, vehicle and fly options. Not trials, workers, limits or
+    keep_runs: a study resumed with more trials, or on more workers, is the same study."""
+    what = {
+        "missions": [str(m) for m in spec.missions], "documents": list(spec.documents), "seeds": list(spec.seeds),
+        "fixed": dict(spec.fixed), "params": [repr(p) for p in spec.params], "start": dict(spec.start),
+        "sampler": [spec.sampler, spec.sampler_seed], "vehicle": spec.vehicle, "fly": repr(spec.fly),
+    }
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode("utf-8")).hexdigest()
+
+
 def open_study(spec: TuneSpec, out_dir: Path, *, resume: bool) -> optuna.Study:
     """Create the study in ``out_dir`` (trial 0 queued at the spec's ``start``), or load it with ``resume``.
 
     Raises :class:`ConfigError` for a fresh study over an existing one, or a
-    resume without one.  On resume, trials a stopped driver left running are
+    resume without one, or a resume with a spec whose trials would score other flights than the
+    study's (:func:`spec_fingerprint`).  On resume, trials a stopped driver left running are
     marked interrupted and queued again.
     """
     journal = out_dir / STUDY_FILE
@@ -114,8 +132,16 @@ def open_study(spec: TuneSpec, out_dir: Path, *, resume: bool) -> optuna.Study:
                                 direction="minimize", load_if_exists=resume)
     if not resume:
         study.set_user_attr("spec", str(spec.source))
+        study.set_user_attr(_FINGERPRINT, spec_fingerprint(spec))
         study.enqueue_trial(dict(spec.start), user_attrs={"start": True})
         return study
+    made_with = study.user_attrs.get(_FINGERPRINT)
+    if made_with is not None and made_with != spec_fingerprint(spec):
+        raise ConfigError(str(spec.source), "", f"it no longer describes the study in {out_dir}: its missions, seeds, "
+                          "fixed values, params, start, sampler, vehicle or fly section changed since the study began "
+                          f"(from {study.user_attrs.get('spec', '?')}), so old and new trials would score different flights",
+                          "resume with the spec as it was (only trials, workers, limits and keep_runs may change), "
+                          "or give another --out")
     names = {p.name for p in spec.params}
     for t in study.get_trials(deepcopy=False):
         if set(t.params) - names:

@@ -176,3 +176,20 @@ def test_that_a_fresh_study_refuses_an_existing_one_and_resume_needs_one(tmp_pat
     open_study(spec, out, resume=False)
     with pytest.raises(ConfigError, match="already holds a study"):
         open_study(spec, out, resume=False)
+
+
+def test_that_a_resume_refuses_a_spec_that_changed_what_a_trial_flies_but_takes_more_trials(tmp_path: Path) -> None:
+    # Fixture: a study begun with the spec as written
+    path = _write_spec(tmp_path)
+    out = tmp_path / "out"
+    open_study(load_tune_spec(path), out, resume=False)
+    # Test / Assert: more trials and workers are the same study
+    _write_spec(tmp_path, trials=40, workers=1)
+    open_study(load_tune_spec(path), out, resume=True)
+    # ... another seed is not: its trials would score other flights
+    _write_spec(tmp_path, seeds=[0, 1])
+    with pytest.raises(ConfigError) as caught:
+        open_study(load_tune_spec(path), out, resume=True)
+    text = str(caught.value)
+    assert text.startswith(f"{path}: ") and "no longer describes the study" in text
+    assert "resume with the spec as it was" in text
