@@ -139,14 +139,18 @@ class FrozenEstimate:
     def __init__(self) -> None:
         self.held: tuple[float, float] | None = None
         self.frames = 0
-        """Estimates reported frozen so far."""
+        """Instants (simulated times) at which the estimate was reported frozen so far: one per
+        instant however many messages (LOCAL_POSITION_NED, ODOMETRY, ...) carried it."""
+        self._last_s: float | None = None
 
-    def apply(self, frozen: bool, position: Vector3, velocity: Vector3) -> tuple[Vector3, Vector3]:
-        """``position`` and ``velocity`` as reported: held in x and y while ``frozen``."""
+    def apply(self, frozen: bool, position: Vector3, velocity: Vector3, now_s: float) -> tuple[Vector3, Vector3]:
+        """``position`` and ``velocity`` as reported at ``now_s``: held in x and y while ``frozen``."""
         if not frozen:
             self.held = None
             return position, velocity
         if self.held is None:
             self.held = (position[0], position[1])
-        self.frames += 1
+        if now_s != self._last_s:
+            self._last_s = now_s
+            self.frames += 1
         return (self.held[0], self.held[1], position[2]), (0.0, 0.0, velocity[2])

@@ -195,7 +195,8 @@ class Telemetry:
         (ex, ey, ez), (ux, uy, uz) = error.position_m, error.velocity_m_s
         position, velocity = (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
         if error.config.freezes:
-            return self._sim.frozen_estimate.apply(error.config.frozen(self._sim.time_s), position, velocity)
+            now = self._sim.time_s
+            return self._sim.frozen_estimate.apply(error.config.frozen(now), position, velocity, now)
         return position, velocity
 
     def _local_position_ned(self, codec: MessageCodec, t: float) -> bytes:
