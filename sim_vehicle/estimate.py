@@ -55,12 +55,17 @@ class EstimateErrorConfig:
         Correlation time of the error per axis, s.
     step_s:
         Simulated time between two draws, s.
+    body_frame:
+        The first two axes of ``position_sd_m``, ``velocity_sd_m_s`` and ``correlation_time_s``
+        are the vehicle's forward and left, not east and north: the error turns with the
+        vehicle's heading (at heading 0, facing east, the two are the same).
     """
 
     position_sd_m: Vector3 = (0.0, 0.0, 0.0)
     velocity_sd_m_s: Vector3 = (0.0, 0.0, 0.0)
     correlation_time_s: Vector3 = (1.0, 1.0, 1.0)
     step_s: float = 0.01
+    body_frame: bool = False
     freezes: tuple[tuple[float, float], ...] = ()
     """Fault injection: ``(start_s, duration_s)`` windows in which the horizontal estimate holds
     the position it had at the start and reports zero horizontal velocity, whatever the vehicle
@@ -126,6 +131,16 @@ class EstimateError:
         self._u, self._g = u, g
         self._steps = target
         self._update()
+
+    def in_world(self, yaw_rad: float) -> tuple[Vector3, Vector3]:
+        """The position and velocity errors in the world's axes (ENU) for a vehicle heading ``yaw_rad``
+        (ENU, 0 east): turned by the heading when the model is the vehicle's
+        (:attr:`EstimateErrorConfig.body_frame`), else as they are."""
+        if not self.config.body_frame:
+            return self.position_m, self.velocity_m_s
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        (px, py, pz), (vx, vy, vz) = self.position_m, self.velocity_m_s
+        return (c * px - s * py, s * px + c * py, pz), (c * vx - s * vy, s * vx + c * vy, vz)
 
     def _update(self) -> None:
         p, v = self._position * self._g, self._velocity * self._g

@@ -83,11 +83,15 @@ class FirmwareModel:
 FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
     ("px4", "px4_sih"): FirmwareModel(
         # EKF2 on SIH's GNSS (EKF2_HGT_REF 0, baro height), against HIL_STATE_QUATERNION's truth
-        # in a 150 s hover at --speed 5: position 10.3 / 16.0 / 6.6 cm (E / N / U), velocity
+        # in a 150 s hover at --speed 5 facing east: position 10.3 / 16.0 / 6.6 cm (E / N / U), velocity
         # 13.1 / 23.8 / 9.4 cm/s (the stack reads only the position), correlation times of the
         # position error 4.4 / 3.2 / 1.7 s, position and velocity errors correlated 0.85-0.93.
+        # Measured facing east (yaw 0): the larger error is the vehicle's left, not north. Since the
+        # missions hold the boot heading (north), the firmware's x errors are the larger (hover 3.9 /
+        # 2.1 cm x / y, trajectory 2 2.9 / 2.3 cm, where facing east they were 3.2 / 3.7 and 1.9 /
+        # 2.9 cm): the error turns with the vehicle.
         estimate=EstimateErrorConfig(position_sd_m=(0.103, 0.160, 0.066), velocity_sd_m_s=(0.131, 0.238, 0.094),
-                                     correlation_time_s=(4.4, 3.2, 1.7)),
+                                     correlation_time_s=(4.4, 3.2, 1.7), body_frame=True),
         # Arming is TEMPORARILY_REJECTED for the first 4 s after start (EKF2 not yet aligned).
         estimator_ready_s=4.0,
         # MPC_THR_HOVER stays at its default 0.5, while SIH hovers at 9.81 / 20 = 0.4905.

@@ -192,7 +192,8 @@ class Telemetry:
         if error is None:
             return s.position_m, s.velocity_m_s
         (px, py, pz), (vx, vy, vz) = s.position_m, s.velocity_m_s
-        (ex, ey, ez), (ux, uy, uz) = error.position_m, error.velocity_m_s
+        yaw = euler_from_quaternion(s.attitude)[2] if error.config.body_frame else 0.0
+        (ex, ey, ez), (ux, uy, uz) = error.in_world(yaw)
         position, velocity = (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
         if error.config.freezes:
             now = self._sim.time_s

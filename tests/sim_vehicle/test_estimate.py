@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
@@ -53,3 +56,21 @@ def test_that_only_the_firmware_airframes_under_their_own_autopilot_get_a_firmwa
     assert firmware_model("ardupilot", "arducopter_sitl") is not None
     assert firmware_model("ardupilot", "px4_sih") is None
     assert firmware_model("px4", "nano") is None
+
+
+def test_that_a_body_frame_error_turns_with_the_vehicle_and_a_world_one_does_not() -> None:
+    # Fixture: the same process as the vehicle's (forward / left / up) and as the world's
+    body = EstimateError(dataclasses.replace(CONFIG, body_frame=True), 3)
+    world = EstimateError(CONFIG, 3)
+    body.advance(7.0)
+    world.advance(7.0)
+    (fx, lx, ux), (fv, lv, uv) = body.position_m, body.velocity_m_s
+    # Test / Assert: facing east the two agree; facing north forward is +y and left is -x
+    assert body.in_world(0.0) == world.in_world(0.0)
+    (px, py, pz), (vx, vy, vz) = body.in_world(math.pi / 2)
+    assert (px, py, pz, vx, vy, vz) == pytest.approx((-lx, fx, ux, -lv, fv, uv))
+    assert world.in_world(math.pi / 2) == (world.position_m, world.velocity_m_s)
+    # PX4 SIH's EKF2 error is the vehicle's: measured facing east, larger to its left
+    px4 = firmware_model("px4", "px4_sih")
+    assert px4 is not None and px4.estimate.body_frame
+    assert px4.estimate.position_sd_m[1] > px4.estimate.position_sd_m[0]
