@@ -119,8 +119,11 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         # (ATC_ANG_RLL_P 4.5, i.e. 0.22 s): the measured 6 deg roll step rises (10-90 %) in 0.30 s,
         # which a single loop of 0.29 s reproduces.
         attitude_time_constant_s=0.29,
-        # The roll step starts 0.083 s after it is asked for, the emulator's 0.29 s loop alone 0.05 s.
-        control_delay_s=0.03,
+        # The roll step starts (10 % of the way) 0.079 s after it is asked for (0.081 and 0.076 s in two
+        # runs); the emulator's 0.29 s loop with 10 ms more, 0.075 s (with 30 ms, 0.094 s). A shaping
+        # of the roll asked for (ATC_INPUT_TC 0.12 s ahead of a 0.15 s loop: a 0.32 s rise) was tried
+        # and tracked worse, not better: trajectory 1 at 1.5x 5.5 cm in x against 3.9 cm without it.
+        control_delay_s=0.01,
         # SITL's quad boots facing 4.7 deg west of north: the first yaw is 1.653 rad ENU.
         start_yaw_rad=1.6533,
         # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, lifted off at 46.02 s with the
