@@ -28,6 +28,8 @@ options of the same faults (an empty section gives none).  All of them are seede
           gusts: [[10.0, 1.0, 0.2, 0, 0]]     # start, duration, fx, fy, fz (N, world ENU)
           weak_motor: [2, 0.85]               # motor index 0-3, share of its thrust
           estimate_freezes: [[12.0, 5.0]]     # start, duration: the autopilot's horizontal estimate holds still
+          attitude_errors: [[0.0, 2.0, 0.0]]  # t, roll, pitch (deg, about world x and y): the autopilot's
+                                              # attitude estimate tilted off the truth from t on
 """
 
 from __future__ import annotations
@@ -92,6 +94,9 @@ class VehicleFaultSpec:
     gusts: tuple[tuple[float, float, float, float, float], ...] = ()
     weak_motor: tuple[int, float] | None = None
     estimate_freezes: tuple[tuple[float, float], ...] = ()
+    attitude_errors: tuple[tuple[float, float, float], ...] = ()
+    """``(t, roll_deg, pitch_deg)``: from ``t`` on the autopilot's attitude estimate is tilted this
+    much about the world's x and y; its loop holds the setpoint on it."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +119,7 @@ _TIME: _Rule = (0.0, math.inf, True, "a time >= 0 s")
 _DURATION: _Rule = (0.0, math.inf, False, "a duration > 0 s")
 _PROBABILITY: _Rule = (0.0, 1.0, True, "a probability in [0, 1]")
 _DELAY: _Rule = (0.0, _MAX_DELAY_S, True, f"seconds in [0, {_MAX_DELAY_S:g}]")
+_TILT_DEG: _Rule = (-20.0, 20.0, True, "degrees in [-20, 20]")
 
 
 def _number(src: str, name: str, value: Any, rule: _Rule) -> float:
@@ -234,6 +240,8 @@ def _vehicle(src: str, data: Mapping[str, Any]) -> VehicleFaultSpec:
         weak_motor=weak,
         estimate_freezes=_rows(src, p + "estimate_freezes", data.get("estimate_freezes"), (_TIME, _DURATION),  # type: ignore[arg-type]
                                "[start, duration]", "[12.0, 5.0]"),
+        attitude_errors=_rows(src, p + "attitude_errors", data.get("attitude_errors"),  # type: ignore[arg-type]
+                              (_TIME, _TILT_DEG, _TILT_DEG), "[t, roll_deg, pitch_deg]", "[0.0, 2.0, 0.0]"),
     )
 
 
@@ -260,6 +268,8 @@ def fault_options(spec: FaultSpec) -> list[str]:
                          ("--estimate-freeze", spec.vehicle.estimate_freezes)):  # fmt: skip
         for a, b in rows:
             args += [option, f"{a!r}:{b!r}"]
+    for t, roll, pitch in spec.vehicle.attitude_errors:
+        args.append(f"--attitude-error={t!r}:{roll!r},{pitch!r}")
     for start, duration, fx, fy, fz in spec.vehicle.gusts:
         args.append(f"--gust={start!r}:{duration!r}:{fx!r},{fy!r},{fz!r}")
     if spec.vehicle.weak_motor is not None:

@@ -78,6 +78,8 @@ _LATENCY_STEP = _fault("T:S", ranges=(_AT, (0.0, math.inf, "S must be >= 0 s")))
 _RATE_STEP = _fault("T:HZ", ranges=(_AT, (1.0, 500.0, "HZ must be in [1, 500] and at most --mocap-rate")))
 _PAYLOAD = _fault("T:KG", ranges=(_AT, (1e-9, math.inf, "KG must be > 0")))
 _GUST = _fault("START:DURATION:FX,FY,FZ", ranges=(_AT, (1e-9, math.inf, "DURATION must be > 0 s")))
+_ATTITUDE_ERROR = _fault("T:ROLL_DEG,PITCH_DEG", ranges=(_AT, (-20.0, 20.0, "ROLL_DEG must be within 20 deg"),
+                                                         (-20.0, 20.0, "PITCH_DEG must be within 20 deg")))
 _WEAK_MOTOR = _fault("INDEX:SCALE", ranges=((0.0, 3.0, "INDEX must be 0, 1, 2 or 3"),
                                             (1e-9, 1.0, "SCALE must be in (0, 1]")))
 
@@ -182,6 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument("--estimate-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
                         help="the autopilot's horizontal estimate (LOCAL_POSITION_NED, ODOMETRY) holds still and "
                              "reports no horizontal velocity, whatever the vehicle does (repeatable)")
+    faults.add_argument("--attitude-error", type=_ATTITUDE_ERROR, action="append", default=[],
+                        metavar="T:ROLL_DEG,PITCH_DEG",
+                        help="from T on the autopilot's attitude estimate is tilted this much about the world's x and "
+                             "y (its loop holds the setpoint on it; ATTITUDE reports it, the mocap the truth), as "
+                             "PX4's EKF2 trades its accelerometer bias against its tilt (repeatable; the latest holds)")
     faults.add_argument("--payload", type=_PAYLOAD, action="append", default=[], metavar="T:KG",
                         help="that much mass attached at T (repeatable)")
     faults.add_argument("--gust", type=_GUST, action="append", default=[], metavar="START:DURATION:FX,FY,FZ",
@@ -329,6 +336,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate=dataclasses.replace(model.estimate if model is not None else EstimateErrorConfig(),
                                          freezes=tuple(args.estimate_freeze)),
             control_delay_s=model.control_delay_s if model is not None else 0.0,
+            attitude_errors=tuple((t, math.radians(roll), math.radians(pitch)) for t, roll, pitch in args.attitude_error),
             seed=args.seed,
             start_position_m=args.start,
             start_yaw_rad=args.start_yaw if args.start_yaw is not None

@@ -8,11 +8,19 @@ communication period at a time by the server (:mod:`sim_vehicle.server`);
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight.frames import (
+    Quaternion,
+    quaternion_conjugate,
+    quaternion_from_euler,
+    quaternion_multiply,
+)
 from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
@@ -92,6 +100,12 @@ class EmulatorConfig:
     control_delay_s: float = 0.0
     """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
     (whole ticks): a firmware's sensing, estimation and scheduling delays."""
+    attitude_errors: tuple[tuple[float, float, float], ...] = ()
+    """Fault injection: ``(t_s, roll_rad, pitch_rad)``, from ``t_s`` on (until the next) the
+    autopilot's attitude estimate is tilted by these angles about the world's x and y against the
+    truth, as PX4's EKF2 trades its accelerometer bias against its tilt.  Its loop holds the
+    setpoint on that estimate, so the vehicle holds the setpoint less the error; ATTITUDE,
+    ATTITUDE_QUATERNION and ODOMETRY report the estimate, the mocap the truth."""
 
     @property
     def streams(self) -> tuple[tuple[str, float], ...]:
@@ -199,6 +213,26 @@ class VehicleSim:
         self._delay_ticks = round(config.control_delay_s / self._tick_s)
         self._delayed: deque[AttitudeSetpoint | None] = deque()
         self.tick_index = 0
+        for t, roll, pitch in config.attitude_errors:
+            if not (math.isfinite(t) and t >= 0.0 and abs(roll) < 0.5 and abs(pitch) < 0.5):
+                raise ValueError(f"an attitude error is (t_s >= 0, roll, pitch within 0.5 rad), got {(t, roll, pitch)}")
+        self._attitude_errors = tuple(sorted((t, quaternion_from_euler(roll, pitch, 0.0))
+                                             for t, roll, pitch in config.attitude_errors))
+
+    def attitude_error(self, time_s: float) -> Quaternion | None:
+        """The tilt of the autopilot's attitude estimate against the truth at ``time_s`` (None: none)."""
+        error = None
+        for t, q in self._attitude_errors:
+            if t > time_s:
+                break
+            error = q
+        return error
+
+    def reported_attitude(self) -> Quaternion:
+        """The attitude the autopilot reports: its estimate, the truth tilted by the injected error."""
+        error = self.attitude_error(self.time_s) if self._attitude_errors else None
+        attitude = self.state.attitude
+        return attitude if error is None else quaternion_multiply(error, attitude)
 
     @property
     def time_s(self) -> float:
@@ -212,6 +246,11 @@ class VehicleSim:
             delayed = self._delayed
             delayed.append(setpoint)
             setpoint = delayed.popleft() if len(delayed) > self._delay_ticks else None
+        if self._attitude_errors and setpoint is not None:
+            error = self.attitude_error(self.time_s)
+            if error is not None:  # the loop brings its estimate, error times truth, to the setpoint
+                setpoint = dataclasses.replace(
+                    setpoint, attitude=quaternion_multiply(quaternion_conjugate(error), setpoint.attitude))
         if self.faults is None:
             self.state = self.quad.advance_steps(self.state, setpoint, self._steps)
         else:

@@ -181,7 +181,7 @@ class Telemetry:
     def _attitude_quaternion(self, codec: MessageCodec, t: float) -> bytes:
         s = self._sim.state
         p, q, r = s.angular_velocity_rad_s
-        qw, qx, qy, qz = quaternion_enu_flu_to_ned_frd(s.attitude)
+        qw, qx, qy, qz = quaternion_enu_flu_to_ned_frd(self._sim.reported_attitude())
         # time_boot_ms, q1..q4, rollspeed, pitchspeed, yawspeed, repr_offset_q[4]
         return codec.pack(31, int(t * 1000.0), qw, qx, qy, qz, p, -q, -r, 0.0, 0.0, 0.0, 0.0)
 
@@ -222,7 +222,7 @@ class Telemetry:
 
     def _attitude(self, codec: MessageCodec, t: float) -> bytes:
         s = self._sim.state
-        roll, pitch, yaw = euler_from_quaternion(quaternion_enu_flu_to_ned_frd(s.attitude))
+        roll, pitch, yaw = euler_from_quaternion(quaternion_enu_flu_to_ned_frd(self._sim.reported_attitude()))
         p, q, r = s.angular_velocity_rad_s
         return codec.pack_message(codec.mav.attitude_encode(int(t * 1000.0), roll, pitch, yaw, p, -q, -r))
 
@@ -238,5 +238,5 @@ class Telemetry:
         p, q, r = s.angular_velocity_rad_s
         nan_cov = [float("nan")] + [0.0] * 20
         return codec.pack_message(codec.mav.odometry_encode(
-            int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(s.attitude),
+            int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(self._sim.reported_attitude()),
             vx, vy, vz, p, -q, -r, nan_cov, nan_cov, 0, 8, 100))

@@ -533,7 +533,8 @@ EVERY_FAULT: dict[str, Any] = {
              "duplicate": 0.03, "corrupt": 0.001, "direction": "up"},
     "mocap": {"outliers": [0.01, 0.5], "jumps": [[12.0, 0.1, -0.2, 0.0]], "freezes": [[15.0, 0.3]],
               "latency_steps": [[20.0, 0.05]], "rate_steps": [[25.0, 50]]},
-    "vehicle": {"payloads": [[5.0, 0.05]], "gusts": [[10.0, 1.0, -0.2, 0.0, 0.1]], "weak_motor": [2, 0.85]},
+    "vehicle": {"payloads": [[5.0, 0.05]], "gusts": [[10.0, 1.0, -0.2, 0.0, 0.1]], "weak_motor": [2, 0.85],
+                "attitude_errors": [[3.0, 2.0, -1.5]]},
 }
 
 
@@ -562,6 +563,7 @@ def test_that_every_fault_is_read_and_becomes_the_emulators_options(tmp_path: Pa
     assert [tuple(p) for p in args.payload] == [(5.0, 0.05)]
     assert [tuple(g) for g in args.gust] == [(10.0, 1.0, -0.2, 0.0, 0.1)]
     assert tuple(args.weak_motor) == (2.0, 0.85)
+    assert [tuple(e) for e in args.attitude_error] == [(3.0, 2.0, -1.5)]
 
 
 def test_that_a_mission_without_faults_gives_the_emulator_todays_arguments(tmp_path: Path) -> None:
@@ -605,6 +607,10 @@ def test_that_a_mission_without_faults_gives_the_emulator_todays_arguments(tmp_p
         ({"vehicle": {"gusts": [[1, 1, 0, 0]]}}, "emulator.faults.vehicle.gusts[0]", "[start, duration, fx, fy, fz]"),
         ({"vehicle": {"weak_motor": 2}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
         ({"vehicle": {"weak_motor": [1.0, 0.8]}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
+        ({"vehicle": {"attitude_errors": [[1.0, 2.0]]}}, "emulator.faults.vehicle.attitude_errors[0]",
+         "[t, roll_deg, pitch_deg]"),
+        ({"vehicle": {"attitude_errors": [[1.0, 25.0, 0.0]]}}, "emulator.faults.vehicle.attitude_errors[0][1]",
+         "degrees in [-20, 20]"),
         # out of range
         ({"link": {"loss": 1.5}}, "emulator.faults.link.loss", "probability in [0, 1]"),
         ({"link": {"duplicate": -0.1}}, "emulator.faults.link.duplicate", "probability in [0, 1]"),

@@ -221,3 +221,31 @@ def test_that_a_hover_with_one_motor_at_85_percent_completes(tmp_path: Path) -> 
     # law holds the steady tilt off as a lean and the 4 % thrust loss as a sag.
     x_avg, y_avg, z_avg = summary["position_error"]["average"]
     assert max(x_avg, y_avg) < 0.02 and z_avg < 0.05, summary["position_error"]
+
+
+def test_that_an_attitude_error_holds_from_its_instant_until_the_next_and_tilts_what_is_reported() -> None:
+    # Fixture
+    from sim_vehicle.emulator import EmulatorConfig, VehicleSim
+
+    errors = ((5.0, 0.0, -0.02), (1.0, 0.03, 0.0))  # given out of order
+    sim = VehicleSim(EmulatorConfig(vehicle=load_vehicle("nano"), attitude_errors=errors))
+    # Test / Assert: none before the first, each from its instant on
+    assert sim.attitude_error(0.99) is None
+    for t, expected in ((1.0, (0.03, 0.0)), (4.99, (0.03, 0.0)), (5.0, (0.0, -0.02)), (60.0, (0.0, -0.02))):
+        error = sim.attitude_error(t)
+        assert error is not None
+        roll, pitch, yaw = euler_from_quaternion(error)
+        assert (roll, pitch, yaw) == pytest.approx((*expected, 0.0), abs=1e-12), t
+    # At t = 0 the vehicle reports the truth; the truth is level at rest
+    assert sim.reported_attitude() == sim.state.attitude
+    while sim.time_s < 1.0:
+        sim.tick()
+    roll, pitch, _ = euler_from_quaternion(sim.reported_attitude())
+    assert (roll, pitch) == pytest.approx((0.03, 0.0), abs=1e-6)
+
+
+def test_that_an_attitude_error_beyond_half_a_radian_is_refused() -> None:
+    from sim_vehicle.emulator import EmulatorConfig, VehicleSim
+
+    with pytest.raises(ValueError, match="attitude error"):
+        VehicleSim(EmulatorConfig(vehicle=load_vehicle("nano"), attitude_errors=((0.0, 0.6, 0.0),)))
