@@ -16,6 +16,9 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
       integral: {ki: [0, 0, 4], limit_m_s2: 2.0}   # geometric only
       bias_compensation: false    # true: cancel the acceleration bias the estimator learns
                                   # (hover thrust, mass, drag); false: the seed's law exactly
+      drag_compensation: false    # true: cancel the vehicle profile's drag at the reference speed
+      attitude_offset_compensation: false  # true: with a mocap pose, learn the tilt the autopilot
+                                  # holds off its commands (its attitude estimate's error) and cancel it
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
@@ -105,6 +108,9 @@ class ControllerSpec:
     integral: IntegralGains = field(default_factory=IntegralGains)
     bias_compensation: bool = False
     drag_compensation: bool = False
+    attitude_offset_compensation: bool = False
+    """With a mocap pose: learn the tilt the autopilot holds off its commands and cancel it
+    (:mod:`flight.control.attitude_offset`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -364,15 +370,21 @@ def vehicle_controller(vehicle: VehicleProfile, ref: str) -> ControllerSpec:
 
 
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
-    r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation", "drag_compensation"})
+    r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation", "drag_compensation",
+                                           "attitude_offset_compensation"})
+    switches = {
+        "bias_compensation": "cancel what the estimator learns the thrust model misses",
+        "drag_compensation": "cancel the vehicle profile's drag_coefficient_n_s_m",
+        "attitude_offset_compensation": "with a mocap pose, cancel the tilt the autopilot holds off its commands",
+    }
+    for key, what in switches.items():
+        value = data.get(key, False)
+        if not isinstance(value, bool):
+            raise ConfigError(src, f"controller.{key}", f"expected true or false, got {value!r}",
+                              f"write {key}: true ({what}) or false")
     bias = data.get("bias_compensation", False)
-    if not isinstance(bias, bool):
-        raise ConfigError(src, "controller.bias_compensation", f"expected true or false, got {bias!r}",
-                          "write bias_compensation: true (cancel what the estimator learns the thrust model misses)")
     drag = data.get("drag_compensation", False)
-    if not isinstance(drag, bool):
-        raise ConfigError(src, "controller.drag_compensation", f"expected true or false, got {drag!r}",
-                          "write drag_compensation: true (cancel the vehicle profile's drag_coefficient_n_s_m)")
+    attitude = data.get("attitude_offset_compensation", False)
     kind = r.text("kind", "pd", ("pd", "geometric"))
     integral = _integral(src, r.mapping("integral")) if r.has("integral") else IntegralGains()
     if r.has("integral") and kind != "geometric":
@@ -382,7 +394,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag)
+        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag, attitude)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -394,7 +406,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag)  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag, attitude)  # type: ignore[arg-type]
 
 
 def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:

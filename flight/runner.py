@@ -394,6 +394,7 @@ def _fly_over(
         min_battery_pct=options.min_battery_pct,
         excitation=mission.excitation,
         hold_heading=mission.trajectory.yaw_rad is None,
+        attitude_offset_compensation=mission.controller.attitude_offset_compensation,
     )
     # The run log (a sink) keeps the rows on disk; the flight keeps none, so a long flight's
     # memory stays flat. The samples are read back from the file once it has ended.

@@ -74,6 +74,9 @@ class FlightConfig:
     that names no ``trajectory.yaw_rad``). PX4 SITL's EKF2 lost its horizontal estimate after 4
     of 8 take-offs that turned the vehicle 90 deg from its boot heading, and after none of 4
     that kept it."""
+    attitude_offset_compensation: bool = False
+    """Learn the tilt the autopilot holds off its commands from the mocap's attitude and cancel it
+    (:mod:`flight.control.attitude_offset`); nothing is learned with the autopilot's estimate as pose."""
     saturated_abort_s: float = 2.0
     """Commands held at the tilt or thrust limit this long without a break, with the pose at least
     ``saturated_abort_error_m`` from the reference, end the mission: the vehicle cannot follow."""

@@ -166,7 +166,7 @@ class ControlLoop(FlightState):
         if phase is Phase.LAND and self._landed_since is not None:
             command = AttitudeCommand(0.0, 0.0, 0.0, reference.yaw_rad)
         else:
-            command = self._controller.update(state, reference)
+            command = self._controller.update(state, self._offset_cancelled(reference))
             excitation = self._config.excitation
             if excitation is not None and self._t0 is not None and phase in _MISSION:
                 # Only while the mission runs: a landing begun early (geofence, failsafe,
@@ -186,19 +186,56 @@ class ControlLoop(FlightState):
             if self.phase is not phase:
                 # Landing from here: this tick already flies the landing's first reference.
                 phase, reference = self.phase, self._reference(now)
-                command = self._controller.update(state, reference)
+                command = self._controller.update(state, self._offset_cancelled(reference))
         if self._climb_rate:
             climb = reference.velocity_m_s[2] + self._config.climb_gain_1_s * (reference.position_m[2] - state.position_m[2])
             thrust = 0.0 if command.thrust_n == 0.0 else climb_rate_thrust(climb, *self._climb_speeds())
         else:
             thrust = self._vehicle.normalized_thrust(command.thrust_n)
         link.queue_attitude_target(now, command.roll_rad, command.pitch_rad, command.yaw_rad, thrust)
+        if self._attitude_offset is not None:
+            self._learn_attitude_offset(now, state, command, coasting)
         if not coasting:
             # Through a dropout the input stays that of the last command made on a fresh
             # pose: commands made on the prediction would feed back into it.
             self._input_acceleration = self._expected_acceleration(command.thrust_n, state)
         flags = (FLAG_COASTING if coasting else 0) | (FLAG_SATURATED if command.saturated else 0)
         self._record(now, reference, state, command, thrust, flags)
+
+    def _offset_cancelled(self, reference: Setpoint) -> Setpoint:
+        """The reference the controller flies: with a learned attitude offset, its feed-forward less
+        the acceleration the offset adds, so that the vehicle, flying command plus offset, flies the
+        reference (:mod:`flight.control.attitude_offset`)."""
+        observer = self._attitude_offset
+        if observer is None or not self._airborne:
+            return reference
+        ox, oy, _ = observer.acceleration_m_s2(self._thrust_per_mass)
+        ax, ay, az = reference.acceleration_m_s2
+        return dataclasses.replace(reference, acceleration_m_s2=(ax - ox, ay - oy, az))
+
+    def _learn_attitude_offset(self, now: float, state: EstimatedState, command: AttitudeCommand, coasting: bool) -> None:
+        """Feed the attitude-offset observer the command just sent and the attitude measured: only in
+        the air, on a fresh pose, while the mission's reference is flown (not on the floor, where the
+        vehicle cannot tilt as asked, nor in a failsafe)."""
+        observer = self._attitude_offset
+        assert observer is not None
+        last, self._attitude_offset_last_s = self._attitude_offset_last_s, now
+        if not self._airborne or self._landed_since is not None or self.phase not in _WATCHED:
+            observer.reset()
+            return
+        if coasting or last is None:
+            observer.restart()
+            return
+        observer.update(now - last, command.roll_rad, command.pitch_rad, command.yaw_rad, state.attitude)
+        self._thrust_per_mass = command.thrust_n / self._vehicle.mass_kg
+        size = math.degrees(math.hypot(*observer.offset))
+        if size > self._attitude_offset_peak + 0.5:  # say it when it grows by half a degree
+            self._attitude_offset_peak = size
+            self._event(f"the autopilot holds its attitude {size:.1f} deg off the commands (learned from the mocap); "
+                        "cancelling it")
+        if observer.at_limit and not self._attitude_offset_limited:
+            self._attitude_offset_limited = True
+            self._count("attitude_offset_limit")
 
     def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
         """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.

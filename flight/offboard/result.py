@@ -79,6 +79,8 @@ ANOMALY_KINDS: dict[str, str] = {
     "relocks": "the pose source jumped and the estimator re-locked on it",
     "cannot_follow": "the commands sat at the vehicle's limits while the pose fell behind: the mission was ended",
     "unanswered_commands": "the pose did not answer commands held at the vehicle's limits (a frozen estimate): failsafe",
+    "attitude_offset_limit": ("the attitude the autopilot holds sat at the learned offset's limit off the commands "
+                              "(is the mocap body frame aligned with the vehicle's?)"),
     "stale_ticks": "a lockstep tick not newer than the last (duplicated or reordered) was echoed but not flown",
     "unexpected_acks": "a COMMAND_ACK answered no pending command (duplicated, or of an older attempt) and was ignored",
     "bad_packets": "the link dropped a packet that failed to decode (bad CRC, truncated)",

@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from flight.control.attitude_offset import AttitudeOffsetObserver
 from flight.control.controllers import Controller
 from flight.control.estimation import EstimatorConfig, PoseEstimator
 from flight.errors import LinkTimeout
@@ -41,7 +42,7 @@ from flight.offboard.result import (
 )
 from flight.offboard.sinks import FlightSink
 from flight.trajectory.piecewise import Trajectory
-from flight.vehicle import VehicleProfile
+from flight.vehicle import GRAVITY_M_S2, VehicleProfile
 
 __all__ = ["FlightState"]
 
@@ -152,6 +153,15 @@ class FlightState:
         self._forward_next_s = -math.inf
         self._forward_period_s = 1.0 / config.forward_rate_hz
         self._climb_rate = False
+        # The tilt the autopilot holds off its commands, learned from the mocap's attitude; the
+        # autopilot's own attitude estimate has none to show (flight.control.attitude_offset).
+        self._attitude_offset: AttitudeOffsetObserver | None = None
+        if config.attitude_offset_compensation and not self._from_autopilot:
+            self._attitude_offset = AttitudeOffsetObserver(vehicle.attitude_time_constant_s)
+        self._attitude_offset_last_s: float | None = None
+        self._attitude_offset_peak = 0.0  # the largest offset said in an event, deg
+        self._attitude_offset_limited = False
+        self._thrust_per_mass = GRAVITY_M_S2  # of the last command, m/s^2: what the offset tilts
         fence = safety.geofence_m
         if fence is not None:
             m = config.geofence_margin_m

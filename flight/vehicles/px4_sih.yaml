@@ -31,3 +31,7 @@ controller:
   # lagged the reference by drag v / kp, 13-16 cm, which a constant learned bias cannot follow
   # through a turn. Cancelled from drag_coefficient_n_s_m above (and expected by the estimator).
   drag_compensation: true
+  # With mocap in the loop PX4's EKF2 held roll 1-2 deg off the truth for seconds at a time (its
+  # accelerometer-bias and tilt estimates trade in a hover, within EKF2_ABL_LIM 0.4 m/s^2): the
+  # vehicle flew the command plus that. Learned from the mocap's attitude and cancelled.
+  attitude_offset_compensation: true

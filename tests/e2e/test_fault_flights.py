@@ -96,3 +96,32 @@ def test_that_the_helix_meets_its_target_through_loss_jitter_and_dropouts(tmp_pa
     assert clean["outcome"] == faulty["outcome"] == "COMPLETED"
     assert _average(faulty) <= 2.0 * _average(clean)
     assert faulty["anomalies"]["coasting_episodes"] > 0
+
+
+@pytest.mark.slow
+def test_that_an_autopilot_holding_its_attitude_off_the_commands_is_learned_from_the_mocap_and_cancelled(
+    tmp_path: Path,
+) -> None:
+    # Arrange: the autopilot's attitude estimate tilted 2 deg in roll and -1 deg in pitch (PX4's EKF2
+    # held 1-2 deg for seconds on SIH), so the vehicle holds each command off by that; the seed's
+    # PD law without the compensation answers it only with position error (g * 2 deg / kp 11: 3 cm)
+    def hover(compensate: bool) -> Mission:
+        path = MISSIONS / "hover.yaml"
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data["hold_s"] = 12.0
+        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "attitude_offset_compensation": compensate}
+        data["emulator"] = {"faults": {"vehicle": {"attitude_errors": [[0.0, 2.0, -1.0]]}}}
+        return mission_from_mapping(data, path)
+
+    # Act
+    plain = _fly(hover(False), tmp_path / "plain")
+    compensated = _fly(hover(True), tmp_path / "compensated")
+    # Assert
+    assert plain["outcome"] == compensated["outcome"] == "COMPLETED", compensated["events"][-3:]
+    x0, y0, _ = plain["position_error"]["average"]
+    x1, y1, _ = compensated["position_error"]["average"]
+    assert y0 > 0.02 and x0 > 0.01, plain["position_error"]  # the fault does what it says
+    assert x1 < 0.3 * x0 and y1 < 0.3 * y0, (compensated["position_error"], plain["position_error"])
+    said = [float(e["event"].split(" deg off")[0].rsplit(" ", 1)[1])
+            for e in compensated["events"] if " deg off the commands" in e["event"]]
+    assert said and 1.7 <= said[-1] <= math.hypot(2.0, 1.0) + 0.05, said  # 2.24 deg in all

@@ -69,18 +69,11 @@ MARGIN_S = 30.0  # take-off ramp, landing, the landing detectors, disarm
 # stack's pose-loss failsafe (0.5 s) fired in two of six flights at 10x.
 SPEED = {"px4": 5.0, "ardupilot": 5.0}
 
-# Measured on this machine (figures in the reasons, before and after the px4_sih profile's drag
-# compensation): PX4 SIH holds a hover only to about 2 cm, and with mocap its x errors on the turning
-# missions are twice its y errors (not yet understood); ArduCopter SITL meets every target. The test
-# asserts completion, landing and vision fusion first.
-_PX4 = "measured with mocap in the loop on PX4 SIH at --speed 5 (px4_sih profile)"
-KNOWN_MISSES: dict[tuple[str, str], str] = {
-    ("px4", "hover"): _PX4 + ": 2.7 / 2.2 / 0.5, then 2.0 / 2.1 / 0.2 cm (target 2 cm)",
-    ("px4", "trajectory1"): _PX4 + ": 8.0 / 7.7 / 0.9, then 3.5 / 3.3 / 1.0 cm (seed 5.7 / 4.9 / 2.0 cm)",
-    ("px4", "trajectory2"): _PX4 + ": x 2.1-4.4, then 4.5 cm (seed 3.8 / 5.5 / 5.8 cm)",
-    ("px4", "trajectory3_helix_slow"): _PX4 + ": 1.9 / 2.5 / 0.2, then 4.0 / 2.0 / 0.1 cm (target 2 cm)",
-    ("px4", "trajectory4_zigzag_quintic"): _PX4 + ": 2.4 / 7.2 / 0.7, then 4.6 / 2.4 / 0.5 cm (seed 1.5 / 4.4 / 5.6 cm)",
-}
+# Every mission meets its target on both firmware. PX4 SIH did not until the px4_sih profile's
+# attitude-offset compensation (flight.control.attitude_offset): its EKF2 held roll 1-2 deg off the
+# truth, and the vehicle flew 2.0-4.6 cm off in x or y (hover 2.6 / 1.4 cm, the slow helix 4.0 /
+# 2.0 cm); with it, in two runs, the hover 0.9 / 0.5-0.6 cm, the helix 0.9-1.2 / 0.8-1.3 cm, the
+# zig-zag's x (the tightest, seed 1.5 cm) 1.1 cm.
 
 # Outcomes seen on firmware that are not the tracking's: the test stops there as an expected
 # failure instead of judging figures of a flight that did not end as flown.
@@ -202,11 +195,9 @@ def assert_fuses_vision(firmware: Firmware, fusion: Fusion, flight: FlightRun) -
 @pytest.mark.parametrize("name", SEED_MISSIONS)
 def test_that_a_mission_flies_on_fresh_firmware_with_mocap_in_the_loop(
     name: str, firmware: Firmware, start_firmware_instance: StartFirmware, tmp_path: Path,
-    request: pytest.FixtureRequest, record_property: Any,
+    record_property: Any,
 ) -> None:
     # Fixture: a fresh firmware set up for external vision, the bridge feeding the stack's pose port
-    if (firmware.name, name) in KNOWN_MISSES:
-        request.applymarker(pytest.mark.xfail(strict=False, reason=KNOWN_MISSES[firmware.name, name]))
     started = time.monotonic()
     mission_path = MISSIONS / f"{name}.yaml"
     mission = load_mission(mission_path)

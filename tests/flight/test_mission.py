@@ -499,6 +499,18 @@ def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows
     assert on_px4.controller == vehicle_controller(load_vehicle("px4_sih"), "px4_sih")
     assert on_px4.controller.gains.kp == tuple(float(k) for k in px4["gains"]["kp"])
     assert on_px4.controller.bias_compensation is True
+    assert on_px4.controller.attitude_offset_compensation is True and not mission.controller.attitude_offset_compensation
+
+
+@pytest.mark.parametrize("key", ["bias_compensation", "drag_compensation", "attitude_offset_compensation"])
+def test_that_a_controller_switch_that_is_not_true_or_false_names_the_field_and_the_fix(tmp_path: Path, key: str) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text(f"controller: {{kind: pd, {key}: 'yes'}}\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n",
+                    encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    said = str(info.value)
+    assert f"controller.{key}" in said and "expected true or false, got 'yes'" in said and f"write {key}: true" in said
 
 
 def test_that_explicit_gains_stay_when_another_vehicle_is_flown(tmp_path: Path) -> None:

@@ -1,0 +1,111 @@
+"""The tilt an autopilot holds against the tilt it was asked for, learned from motion capture.
+
+An offboard controller that sends attitude targets relies on the autopilot to hold them, and the
+autopilot holds them on its own attitude estimate.  In a hover an accelerometer bias and a tilt
+error look the same to its estimator (both tilt the measured specific force), so how it splits the
+two drifts: PX4 SITL's EKF2 (SIH airframe, external vision fused) held roll 1-2 deg off the truth
+for seconds at a time, bounded by its accelerometer bias limit (``EKF2_ABL_LIM`` 0.4 m/s^2,
+about 2.3 deg).  The vehicle then flies the command plus that offset: ``g`` times 1 deg is
+0.17 m/s^2, which the seed's PD law at ``kp`` 6 answers only with 3 cm of position error.  The
+loop's learned acceleration bias does not see it: its input is thrust along the *measured* body
+axis, which already carries the offset.
+
+Motion capture measures the true attitude.  :class:`AttitudeOffsetObserver` runs the commands
+through a first-order model of the autopilot's attitude loop (the vehicle profile's
+``attitude_time_constant_s``), takes the measured thrust axis less the modelled one, and averages
+it over ``averaging_s``: what is left is the offset the autopilot adds, in the world frame (a
+heading change keeps it where it is, as an estimator's tilt error stays).  The controller cancels
+it as an acceleration (:meth:`AttitudeOffsetObserver.acceleration_m_s2`) next to the learned bias.
+The offset is bounded by ``limit_rad``: a larger one is no estimator error but a mocap body frame
+set up wrong, and the caller says so.
+
+It has nothing to learn from an attitude that is the autopilot's own estimate (the pose source
+``autopilot``): the autopilot holds its estimate to its command.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight.frames import Quaternion
+
+__all__ = ["AttitudeOffsetObserver"]
+
+
+class AttitudeOffsetObserver:
+    """Learns the world-frame tilt offset between what the autopilot holds and what it was asked.
+
+    Parameters
+    ----------
+    loop_time_constant_s:
+        Time constant of the first-order model of the autopilot's attitude loop, s.
+    averaging_s:
+        Time constant of the average of the measured-less-modelled thrust axis, s: longer is
+        quieter and follows a drifting offset later.
+    limit_rad:
+        The largest offset learned, rad (the horizontal part of the thrust axis, about the tilt).
+    """
+
+    def __init__(self, loop_time_constant_s: float, averaging_s: float = 0.5,
+                 limit_rad: float = math.radians(5.0)) -> None:
+        if loop_time_constant_s <= 0.0 or averaging_s <= 0.0 or limit_rad <= 0.0:
+            raise ValueError("the loop's time constant, the averaging time and the limit must be positive")
+        self._tau = loop_time_constant_s
+        self._averaging_s = averaging_s
+        self._limit = math.sin(limit_rad)
+        self._model: tuple[float, float] | None = None
+        self._offset = (0.0, 0.0)
+        self._at_limit = False
+
+    @property
+    def offset(self) -> tuple[float, float]:
+        """The learned offset: the measured thrust axis less the modelled one, its world x and y
+        components (about the tilt offset in rad about world -y and x)."""
+        return self._offset
+
+    @property
+    def at_limit(self) -> bool:
+        """Whether the offset is held at ``limit_rad``."""
+        return self._at_limit
+
+    def reset(self) -> None:
+        """Forget the model and the offset (the vehicle rests on the floor, or is not flown)."""
+        self._model = None
+        self._offset = (0.0, 0.0)
+        self._at_limit = False
+
+    def restart(self) -> None:
+        """Restart the model from the next command, keeping the offset (after a pose dropout)."""
+        self._model = None
+
+    def update(self, dt: float, roll_rad: float, pitch_rad: float, yaw_rad: float, measured: Quaternion) -> None:
+        """One step: the command just sent (ENU/FLU Z-Y-X Euler angles) and the attitude measured now."""
+        sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+        sp = math.sin(pitch_rad)
+        sy, cy = math.sin(yaw_rad), math.cos(yaw_rad)
+        # Body z axis of the commanded attitude, world x and y components.
+        cx = cy * sp * cr + sy * sr
+        cyy = sy * sp * cr - cy * sr
+        model = self._model
+        if model is None:
+            self._model = (cx, cyy)
+            return
+        k = min(dt / self._tau, 1.0)
+        mx, my = model[0] + k * (cx - model[0]), model[1] + k * (cyy - model[1])
+        self._model = (mx, my)
+        w, x, y, z = measured
+        ex = 2.0 * (x * z + w * y) - mx
+        ey = 2.0 * (y * z - w * x) - my
+        a = min(dt / self._averaging_s, 1.0)
+        ox, oy = self._offset
+        ox, oy = ox + a * (ex - ox), oy + a * (ey - oy)
+        size = math.hypot(ox, oy)
+        self._at_limit = size > self._limit
+        if self._at_limit:
+            ox, oy = ox * self._limit / size, oy * self._limit / size
+        self._offset = (ox, oy)
+
+    def acceleration_m_s2(self, thrust_per_mass_m_s2: float) -> tuple[float, float, float]:
+        """The acceleration the offset adds to every command at this thrust, ENU m/s^2."""
+        ox, oy = self._offset
+        return (thrust_per_mass_m_s2 * ox, thrust_per_mass_m_s2 * oy, 0.0)
