@@ -23,7 +23,9 @@ settings.load_profile("suite")
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if not config.pluginmanager.hasplugin("xdist"):  # -p no:xdist: no groups to keep (and no such mark)
+        return
     for item in items:
         if item.get_closest_marker("firmware") is not None:
             item.add_marker(pytest.mark.xdist_group("firmware"))
