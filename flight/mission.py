@@ -385,6 +385,14 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
     bias = data.get("bias_compensation", False)
     drag = data.get("drag_compensation", False)
     attitude = data.get("attitude_offset_compensation", False)
+    if attitude and not bias:
+        # A mocap body frame set a few degrees off the vehicle's reads as an attitude offset too:
+        # the observer cancels it, and only the learned bias (whose input is thrust along that same
+        # measured axis) takes it back. Without the bias the cancelled offset would stand.
+        raise ConfigError(src, "controller.attitude_offset_compensation",
+                          "needs bias_compensation: true (the learned bias takes back what a misaligned mocap "
+                          "body frame would make the observer cancel)",
+                          "add bias_compensation: true, or set attitude_offset_compensation: false")
     kind = r.text("kind", "pd", ("pd", "geometric"))
     integral = _integral(src, r.mapping("integral")) if r.has("integral") else IntegralGains()
     if r.has("integral") and kind != "geometric":

@@ -104,12 +104,14 @@ def test_that_an_autopilot_holding_its_attitude_off_the_commands_is_learned_from
 ) -> None:
     # Arrange: the autopilot's attitude estimate tilted 2 deg in roll and -1 deg in pitch (PX4's EKF2
     # held 1-2 deg for seconds on SIH), so the vehicle holds each command off by that; the seed's
-    # PD law without the compensation answers it only with position error (g * 2 deg / kp 11: 3 cm)
+    # PD law without the compensation answers it only with position error (g * 2 deg / kp 11: 3 cm),
+    # and the learned bias does not see it (its input is thrust along the measured axis)
     def hover(compensate: bool) -> Mission:
         path = MISSIONS / "hover.yaml"
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
         data["hold_s"] = 12.0
-        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "attitude_offset_compensation": compensate}
+        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensation": True,
+                              "attitude_offset_compensation": compensate}
         data["emulator"] = {"faults": {"vehicle": {"attitude_errors": [[0.0, 2.0, -1.0]]}}}
         return mission_from_mapping(data, path)
 

@@ -502,6 +502,16 @@ def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows
     assert on_px4.controller.attitude_offset_compensation is True and not mission.controller.attitude_offset_compensation
 
 
+def test_that_attitude_offset_compensation_without_the_learned_bias_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "m.yaml"
+    path.write_text("controller: {kind: pd, attitude_offset_compensation: true}\n"
+                    "route:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    said = str(info.value)
+    assert "controller.attitude_offset_compensation" in said and "add bias_compensation: true" in said
+
+
 @pytest.mark.parametrize("key", ["bias_compensation", "drag_compensation", "attitude_offset_compensation"])
 def test_that_a_controller_switch_that_is_not_true_or_false_names_the_field_and_the_fix(tmp_path: Path, key: str) -> None:
     path = tmp_path / "m.yaml"
