@@ -23,6 +23,7 @@ options of the same faults (an empty section gives none).  All of them are seede
           freezes: [[15.0, 0.3]]              # start, duration: the last pose repeated, fresh stamps
           latency_steps: [[20.0, 0.05]]       # t, latency_s from then on
           rate_steps: [[25.0, 50]]            # t, rate_hz from then on (at most emulator.mocap.rate_hz)
+          body_offset_deg: [3.0, -1.5, 0.0]   # roll, pitch, yaw: the markers' frame set off the vehicle's
         vehicle:
           payloads: [[5.0, 0.05]]             # t, kg attached
           gusts: [[10.0, 1.0, 0.2, 0, 0]]     # start, duration, fx, fy, fz (N, world ENU)
@@ -82,6 +83,8 @@ class MocapFaultSpec:
     freezes: tuple[tuple[float, float], ...] = ()
     latency_steps: tuple[tuple[float, float], ...] = ()
     rate_steps: tuple[tuple[float, float], ...] = ()
+    body_offset_deg: tuple[float, float, float] | None = None
+    """``(roll, pitch, yaw)`` deg: every mocap attitude turned by this body-frame rotation."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,6 +222,9 @@ def _mocap(src: str, data: Mapping[str, Any], rate_hz: float) -> MocapFaultSpec:
         freezes=_rows(src, p + "freezes", data.get("freezes"), (_TIME, _DURATION), "[start, duration]", "[15.0, 0.3]"),  # type: ignore[arg-type]
         latency_steps=_rows(src, p + "latency_steps", data.get("latency_steps"), (_TIME, _DELAY), "[t, latency_s]", "[20.0, 0.05]"),  # type: ignore[arg-type]
         rate_steps=_rows(src, p + "rate_steps", data.get("rate_steps"), (_TIME, rate), "[t, rate_hz]", "[25.0, 50]"),  # type: ignore[arg-type]
+        body_offset_deg=None if data.get("body_offset_deg") is None else _row(  # type: ignore[arg-type]
+            src, p + "body_offset_deg", data["body_offset_deg"], (_TILT_DEG, _TILT_DEG, _TILT_DEG),
+            "[roll_deg, pitch_deg, yaw_deg]", "[3.0, -1.5, 0.0]"),
     )
 
 
@@ -261,6 +267,8 @@ def fault_options(spec: FaultSpec) -> list[str]:
     mocap = spec.mocap
     if mocap.outliers is not None:
         args += ["--mocap-outliers", f"{mocap.outliers[0]!r}:{mocap.outliers[1]!r}"]
+    if mocap.body_offset_deg is not None:
+        args.append("--mocap-body-offset=" + ",".join(repr(a) for a in mocap.body_offset_deg))
     for t, dx, dy, dz in mocap.jumps:
         args.append(f"--mocap-jump={t!r}:{dx!r},{dy!r},{dz!r}")  # '=' keeps a leading minus a value
     for option, rows in (("--mocap-freeze", mocap.freezes), ("--mocap-latency-step", mocap.latency_steps),

@@ -80,6 +80,9 @@ _PAYLOAD = _fault("T:KG", ranges=(_AT, (1e-9, math.inf, "KG must be > 0")))
 _GUST = _fault("START:DURATION:FX,FY,FZ", ranges=(_AT, (1e-9, math.inf, "DURATION must be > 0 s")))
 _ATTITUDE_ERROR = _fault("T:ROLL_DEG,PITCH_DEG", ranges=(_AT, (-20.0, 20.0, "ROLL_DEG must be within 20 deg"),
                                                          (-20.0, 20.0, "PITCH_DEG must be within 20 deg")))
+_BODY_OFFSET = _fault("ROLL_DEG,PITCH_DEG,YAW_DEG", ranges=((-20.0, 20.0, "ROLL_DEG must be within 20 deg"),
+                                                            (-20.0, 20.0, "PITCH_DEG must be within 20 deg"),
+                                                            (-20.0, 20.0, "YAW_DEG must be within 20 deg")))
 _WEAK_MOTOR = _fault("INDEX:SCALE", ranges=((0.0, 3.0, "INDEX must be 0, 1, 2 or 3"),
                                             (1e-9, 1.0, "SCALE must be in (0, 1]")))
 
@@ -181,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the mocap latency becomes S from T (repeatable)")
     faults.add_argument("--mocap-rate-step", type=_RATE_STEP, action="append", default=[], metavar="T:HZ",
                         help="the mocap frame rate becomes HZ (at most --mocap-rate, the tick rate) from T (repeatable)")
+    faults.add_argument("--mocap-body-offset", type=_BODY_OFFSET, default=None, metavar="ROLL_DEG,PITCH_DEG,YAW_DEG",
+                        help="the markers' frame set off the vehicle's axes: every mocap attitude is the true one "
+                             "turned by this body-frame rotation (the position stays the vehicle's)")
     faults.add_argument("--estimate-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
                         help="the autopilot's horizontal estimate (LOCAL_POSITION_NED, ODOMETRY) holds still and "
                              "reports no horizontal velocity, whatever the vehicle does (repeatable)")
@@ -235,6 +241,8 @@ def _mocap_faults(args: argparse.Namespace) -> dict[str, Any]:
         "freezes": tuple(args.mocap_freeze),
         "latency_steps": tuple(args.mocap_latency_step),
         "rate_steps": tuple(args.mocap_rate_step),
+        "body_offset_rad": tuple(math.radians(a) for a in args.mocap_body_offset)
+        if args.mocap_body_offset is not None else (0.0, 0.0, 0.0),
     }
 
 

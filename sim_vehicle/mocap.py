@@ -88,6 +88,10 @@ class MocapConfig:
         ``rate_hz`` of the config, the tick rate): a frame is taken on the first
         tick at or after each instant ``time_s + j / rate_hz`` and stamped with the
         tick's time.
+    body_offset_rad:
+        The markers' frame set off the vehicle's axes: every reported attitude is the true one
+        turned by this body-frame rotation vector (roll, pitch, yaw; rad).  The position is the
+        vehicle's.
 
     Raises
     ------
@@ -108,6 +112,7 @@ class MocapConfig:
     freezes: tuple[tuple[float, float], ...] = ()
     latency_steps: tuple[tuple[float, float], ...] = ()
     rate_steps: tuple[tuple[float, float], ...] = ()
+    body_offset_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("rate_hz", "position_noise_m", "attitude_noise_rad", "latency_s",
@@ -123,6 +128,8 @@ class MocapConfig:
                 f"mocap rate_hz must be in [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz, "
                 f"got {self.rate_hz}"
             )
+        if len(self.body_offset_rad) != 3 or not all(math.isfinite(a) and abs(a) <= 0.5 for a in self.body_offset_rad):
+            raise ValueError(f"mocap body_offset_rad must be three angles within 0.5 rad, got {self.body_offset_rad}")
         for name in ("position_noise_m", "attitude_noise_rad", "latency_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"mocap {name} must be >= 0, got {getattr(self, name)}")
@@ -312,7 +319,10 @@ class MocapModel:
         sa = cfg.attitude_noise_rad
         x, y, z = state.position_m
         position = (x + sp * n[i], y + sp * n[i + 1], z + sp * n[i + 2])
-        return position, _perturb(state.attitude, sa * n[i + 3], sa * n[i + 4], sa * n[i + 5])
+        attitude = state.attitude
+        if cfg.body_offset_rad != (0.0, 0.0, 0.0):
+            attitude = _perturb(attitude, *cfg.body_offset_rad)
+        return position, _perturb(attitude, sa * n[i + 3], sa * n[i + 4], sa * n[i + 5])
 
     def _capture_faulty(self, capture_time_s: float, frame: int, state: RigidBodyState) -> None:
         """:meth:`capture` with the faults of the config, past the dropouts and rate steps."""

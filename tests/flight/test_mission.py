@@ -554,7 +554,7 @@ EVERY_FAULT: dict[str, Any] = {
     "link": {"loss": 0.1, "burst": [0.01, 5], "delay_s": 0.01, "jitter_s": 0.005, "reorder": 0.02,
              "duplicate": 0.03, "corrupt": 0.001, "direction": "up"},
     "mocap": {"outliers": [0.01, 0.5], "jumps": [[12.0, 0.1, -0.2, 0.0]], "freezes": [[15.0, 0.3]],
-              "latency_steps": [[20.0, 0.05]], "rate_steps": [[25.0, 50]]},
+              "latency_steps": [[20.0, 0.05]], "rate_steps": [[25.0, 50]], "body_offset_deg": [3.0, -1.5, 0.0]},
     "vehicle": {"payloads": [[5.0, 0.05]], "gusts": [[10.0, 1.0, -0.2, 0.0, 0.1]], "weak_motor": [2, 0.85],
                 "attitude_errors": [[3.0, 2.0, -1.5]]},
 }
@@ -586,6 +586,7 @@ def test_that_every_fault_is_read_and_becomes_the_emulators_options(tmp_path: Pa
     assert [tuple(g) for g in args.gust] == [(10.0, 1.0, -0.2, 0.0, 0.1)]
     assert tuple(args.weak_motor) == (2.0, 0.85)
     assert [tuple(e) for e in args.attitude_error] == [(3.0, 2.0, -1.5)]
+    assert tuple(args.mocap_body_offset) == (3.0, -1.5, 0.0)
 
 
 def test_that_a_mission_without_faults_gives_the_emulator_todays_arguments(tmp_path: Path) -> None:
@@ -629,6 +630,8 @@ def test_that_a_mission_without_faults_gives_the_emulator_todays_arguments(tmp_p
         ({"vehicle": {"gusts": [[1, 1, 0, 0]]}}, "emulator.faults.vehicle.gusts[0]", "[start, duration, fx, fy, fz]"),
         ({"vehicle": {"weak_motor": 2}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
         ({"vehicle": {"weak_motor": [1.0, 0.8]}}, "emulator.faults.vehicle.weak_motor", "index 0, 1, 2 or 3"),
+        ({"mocap": {"body_offset_deg": [1.0, 2.0]}}, "emulator.faults.mocap.body_offset_deg", "[roll_deg, pitch_deg, yaw_deg]"),
+        ({"mocap": {"body_offset_deg": [1.0, 2.0, 30.0]}}, "emulator.faults.mocap.body_offset_deg[2]", "degrees in [-20, 20]"),
         ({"vehicle": {"attitude_errors": [[1.0, 2.0]]}}, "emulator.faults.vehicle.attitude_errors[0]",
          "[t, roll_deg, pitch_deg]"),
         ({"vehicle": {"attitude_errors": [[1.0, 25.0, 0.0]]}}, "emulator.faults.vehicle.attitude_errors[0][1]",

@@ -122,6 +122,22 @@ def test_that_noise_has_the_configured_statistics(state: RigidBodyState) -> None
     assert all(s.attitude[0] >= 0.0 for s in samples)
 
 
+def test_that_a_body_offset_turns_every_attitude_in_the_body_frame_and_leaves_the_position(
+        state: RigidBodyState) -> None:
+    # Fixture: no noise, markers 3 deg off in roll about the vehicle's own forward axis
+    from flight.frames import quaternion_from_euler, quaternion_multiply
+
+    config = MocapConfig(position_noise_m=0.0, attitude_noise_rad=0.0, body_offset_rad=(math.radians(3.0), 0.0, 0.0))
+    # Test
+    samples = run(config, state, 0.1)
+    # Assert: q_reported = q_true * q_offset (a body-frame rotation), the position untouched
+    expected = quaternion_multiply(TRUE_ATTITUDE, quaternion_from_euler(math.radians(3.0), 0.0, 0.0))
+    assert samples
+    for s in samples:
+        assert s.position_m == TRUE_POSITION
+        assert s.attitude == pytest.approx(expected, abs=1e-12)
+
+
 def test_that_zero_noise_reports_the_true_pose(state: RigidBodyState) -> None:
     # Fixture
     config = MocapConfig(position_noise_m=0.0, attitude_noise_rad=0.0)
@@ -234,6 +250,8 @@ def test_that_capturing_twice_at_one_instant_takes_one_frame(state: RigidBodySta
         ({"scheduled_dropouts": ((28.0, -0.4),)}, "scheduled_dropouts"),
         ({"scheduled_dropouts": ((28.0,),)}, "scheduled_dropouts"),
         ({"scheduled_dropouts": ((math.nan, 0.4),)}, "scheduled_dropouts"),
+        ({"body_offset_rad": (0.6, 0.0, 0.0)}, "body_offset_rad"),
+        ({"body_offset_rad": (0.1, 0.0)}, "body_offset_rad"),
     ],
 )
 def test_that_bad_config_values_are_rejected_with_the_field_named(
