@@ -127,3 +127,33 @@ def test_that_an_autopilot_holding_its_attitude_off_the_commands_is_learned_from
     said = [float(e["event"].split(" deg off")[0].rsplit(" ", 1)[1])
             for e in compensated["events"] if " deg off the commands" in e["event"]]
     assert said and 1.7 <= said[-1] <= math.hypot(2.0, 1.0) + 0.05, said  # 2.24 deg in all
+
+
+@pytest.mark.slow
+def test_that_mocap_markers_set_off_the_vehicles_axes_do_not_pull_the_vehicle_off_with_the_offset_learned(
+    tmp_path: Path,
+) -> None:
+    # Arrange: the mocap's body frame 3 deg off in roll and -1.5 deg in pitch. The learned bias alone
+    # reads thrust along the misaligned axis as an acceleration that never comes and cancels it
+    # (g * 3 deg / kp 11 is 4.7 cm of pull); the attitude-offset observer reads the same
+    # misalignment as an offset, the two cancel each other, and the vehicle flies where asked.
+    def leg(compensate: bool) -> Mission:
+        path = MISSIONS / "hover.yaml"
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        data["route"] = {"waypoints": [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.5, 1.0]]}
+        data["trajectory"] = {"kind": "quintic", "segment_time_s": 3.0}
+        data["hold_s"] = 8.0
+        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensation": True,
+                              "attitude_offset_compensation": compensate}
+        data["emulator"] = {"faults": {"mocap": {"body_offset_deg": [3.0, -1.5, 0.0]}}}
+        return mission_from_mapping(data, path)
+
+    # Act
+    bias_only = _fly(leg(False), tmp_path / "bias")
+    both = _fly(leg(True), tmp_path / "both")
+    # Assert
+    assert bias_only["outcome"] == both["outcome"] == "COMPLETED", both["events"][-3:]
+    x0, y0, _ = bias_only["position_error"]["average"]
+    x1, y1, _ = both["position_error"]["average"]
+    assert math.hypot(x0, y0) > 0.03, bias_only["position_error"]  # the misalignment pulls the bias alone
+    assert math.hypot(x1, y1) < 0.25 * math.hypot(x0, y0), (both["position_error"], bias_only["position_error"])
