@@ -98,6 +98,17 @@ def test_that_the_helix_meets_its_target_through_loss_jitter_and_dropouts(tmp_pa
     assert faulty["anomalies"]["coasting_episodes"] > 0
 
 
+def _with_offset_compensation(compensate: bool, faults: dict[str, Any], **fields: Any) -> Mission:
+    """The hover with the seed's PD law, the learned bias, the attitude-offset observer on or off,
+    these emulator faults and these mission fields replaced."""
+    path = MISSIONS / "hover.yaml"
+    data = {**yaml.safe_load(path.read_text(encoding="utf-8")), **fields}
+    data["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensation": True,
+                          "attitude_offset_compensation": compensate}
+    data["emulator"] = {"faults": faults}
+    return mission_from_mapping(data, path)
+
+
 @pytest.mark.slow
 def test_that_an_autopilot_holding_its_attitude_off_the_commands_is_learned_from_the_mocap_and_cancelled(
     tmp_path: Path,
@@ -107,13 +118,7 @@ def test_that_an_autopilot_holding_its_attitude_off_the_commands_is_learned_from
     # PD law without the compensation answers it only with position error (g * 2 deg / kp 11: 3 cm),
     # and the learned bias does not see it (its input is thrust along the measured axis)
     def hover(compensate: bool) -> Mission:
-        path = MISSIONS / "hover.yaml"
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        data["hold_s"] = 12.0
-        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensation": True,
-                              "attitude_offset_compensation": compensate}
-        data["emulator"] = {"faults": {"vehicle": {"attitude_errors": [[0.0, 2.0, -1.0]]}}}
-        return mission_from_mapping(data, path)
+        return _with_offset_compensation(compensate, {"vehicle": {"attitude_errors": [[0.0, 2.0, -1.0]]}}, hold_s=12.0)
 
     # Act
     plain = _fly(hover(False), tmp_path / "plain")
@@ -138,15 +143,10 @@ def test_that_mocap_markers_set_off_the_vehicles_axes_do_not_pull_the_vehicle_of
     # (g * 3 deg / kp 11 is 4.7 cm of pull); the attitude-offset observer reads the same
     # misalignment as an offset, the two cancel each other, and the vehicle flies where asked.
     def leg(compensate: bool) -> Mission:
-        path = MISSIONS / "hover.yaml"
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        data["route"] = {"waypoints": [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.5, 1.0]]}
-        data["trajectory"] = {"kind": "quintic", "segment_time_s": 3.0}
-        data["hold_s"] = 8.0
-        data["controller"] = {"kind": "pd", "gains": "seed_hardware", "bias_compensation": True,
-                              "attitude_offset_compensation": compensate}
-        data["emulator"] = {"faults": {"mocap": {"body_offset_deg": [3.0, -1.5, 0.0]}}}
-        return mission_from_mapping(data, path)
+        return _with_offset_compensation(
+            compensate, {"mocap": {"body_offset_deg": [3.0, -1.5, 0.0]}}, hold_s=8.0,
+            route={"waypoints": [[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.5, 1.0]]},
+            trajectory={"kind": "quintic", "segment_time_s": 3.0})
 
     # Act
     bias_only = _fly(leg(False), tmp_path / "bias")
