@@ -12,12 +12,13 @@ axis, which already carries the offset.
 
 Motion capture measures the true attitude.  :class:`AttitudeOffsetObserver` runs the commands
 through a first-order model of the autopilot's attitude loop (the vehicle profile's
-``attitude_time_constant_s``), takes the measured thrust axis less the modelled one, and averages
+``attitude_time_constant_s``, on roll and pitch in the heading's frame), takes the measured thrust
+axis less the modelled one, and averages
 it over ``averaging_s``: what is left is the offset the autopilot adds, in the world frame (a
 heading change keeps it where it is, as an estimator's tilt error stays).  The controller cancels
 it as an acceleration (:meth:`AttitudeOffsetObserver.acceleration_m_s2`) next to the learned bias.
 The offset is bounded by ``limit_rad``: a larger one is no estimator error but a mocap body frame
-set up wrong, and the caller says so.  A smaller misalignment of the mocap body frame reads as an
+set up wrong, and the caller counts it (the anomaly ``attitude_offset_limit``).  A smaller misalignment of the mocap body frame reads as an
 offset too, which the observer would cancel although the autopilot holds its commands; the learned
 bias, whose input is thrust along the same measured axis, then learns the opposite and the two
 cancel.  So a mission asks for this only with ``bias_compensation`` (:mod:`flight.mission` refuses
@@ -60,11 +61,12 @@ class AttitudeOffsetObserver:
         self._model: tuple[float, float] | None = None
         self._offset = (0.0, 0.0)
         self._at_limit = False
+        self._resumed = False  # the next model starts from the measured axis less the offset
 
     @property
     def offset(self) -> tuple[float, float]:
         """The learned offset: the measured thrust axis less the modelled one, its world x and y
-        components (about the tilt offset in rad about world -y and x)."""
+        components (about the tilt offset in rad about world y and -x)."""
         return self._offset
 
     @property
@@ -77,31 +79,45 @@ class AttitudeOffsetObserver:
         self._model = None
         self._offset = (0.0, 0.0)
         self._at_limit = False
+        self._resumed = False
 
     def restart(self) -> None:
-        """Restart the model from the next command, keeping the offset (after a pose dropout)."""
+        """Restart the model at the next update, keeping the offset and learning nothing until then
+        (after a pose dropout, and through a step that identifies the loop itself)."""
         self._model = None
+        self._resumed = True
 
     def update(self, dt: float, roll_rad: float, pitch_rad: float, yaw_rad: float, measured: Quaternion) -> None:
-        """One step: the command just sent (ENU/FLU Z-Y-X Euler angles) and the attitude measured now."""
-        sr, cr = math.sin(roll_rad), math.cos(roll_rad)
-        sp = math.sin(pitch_rad)
+        """One step: the command just sent (ENU/FLU Z-Y-X Euler angles) and the attitude measured now.
+
+        The model lags roll and pitch as the autopilot's loop does, in the frame of the heading
+        (a tilt held through a turn turns with the vehicle), and is compared with the measurement
+        as a thrust axis in the world, where the offset is kept."""
         sy, cy = math.sin(yaw_rad), math.cos(yaw_rad)
-        # Body z axis of the commanded attitude, world x and y components.
-        cx = cy * sp * cr + sy * sr
-        cyy = sy * sp * cr - cy * sr
+        w, x, y, z = measured
+        nx, ny = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x)  # measured thrust axis, world x and y
+        ox, oy = self._offset
         model = self._model
         if model is None:
-            self._model = (cx, cyy)
+            if self._resumed:
+                # Resumed, the loop holds what it held: the measured axis less the offset learned
+                # so far (in the heading's frame: u = sin(pitch) cos(roll), v = sin(roll)), not a
+                # command it has yet to reach.
+                u, v = cy * (nx - ox) + sy * (ny - oy), sy * (nx - ox) - cy * (ny - oy)
+                roll = math.asin(max(-1.0, min(1.0, v)))
+                pitch = math.asin(max(-1.0, min(1.0, u / max(math.cos(roll), 1e-6))))
+                self._model = (roll, pitch)
+            else:  # from a reset the loop is taken to hold the command (the offset is yet to be learned)
+                self._model = (roll_rad, pitch_rad)
             return
         k = min(dt / self._tau, 1.0)
-        mx, my = model[0] + k * (cx - model[0]), model[1] + k * (cyy - model[1])
-        self._model = (mx, my)
-        w, x, y, z = measured
-        ex = 2.0 * (x * z + w * y) - mx
-        ey = 2.0 * (y * z - w * x) - my
+        roll, pitch = model[0] + k * (roll_rad - model[0]), model[1] + k * (pitch_rad - model[1])
+        self._model = (roll, pitch)
+        sr, cr, sp = math.sin(roll), math.cos(roll), math.sin(pitch)
+        # Body z axis of the modelled attitude (Z-Y-X), world x and y components.
+        ex = nx - (cy * sp * cr + sy * sr)
+        ey = ny - (sy * sp * cr - cy * sr)
         a = min(dt / self._averaging_s, 1.0)
-        ox, oy = self._offset
         ox, oy = ox + a * (ex - ox), oy + a * (ey - oy)
         size = math.hypot(ox, oy)
         self._at_limit = size > self._limit

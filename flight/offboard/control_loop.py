@@ -68,6 +68,9 @@ class ControlLoop(FlightState):
         mission_yaw = self._trajectory.sample(0.0).yaw_rad
         if self._config.hold_heading:
             self._heading_rad = mission_yaw = state.yaw_rad
+        if self._config.attitude_offset_compensation and self._attitude_offset is None:
+            self._event("attitude-offset compensation off: the pose's attitude is the autopilot's own estimate, "
+                        "which it holds to its commands (nothing to learn)")
         # Turn from the heading the vehicle stands at to the mission's along the take-off, at most
         # _TAKEOFF_YAW_RATE: a step of 97 deg (ArduCopter SITL's boot heading) asked at once spun
         # the vehicle at 11 rad/s and the yaw mixing threw it 0.5 m up.
@@ -223,7 +226,12 @@ class ControlLoop(FlightState):
         if not self._airborne or self._landed_since is not None or self.phase not in _WATCHED:
             observer.reset()
             return
-        if coasting or last is None:
+        excitation = self._config.excitation
+        excited = (excitation is not None and self._t0 is not None and self.phase in _MISSION
+                   and excitation.roll_rad(now - self._t0) is not None)
+        if coasting or last is None or excited:
+            # A roll step asks for what the loop model answers least well (its delay, a 6 deg
+            # step): learn nothing through it, keep what was learned.
             observer.restart()
             return
         observer.update(now - last, command.roll_rad, command.pitch_rad, command.yaw_rad, state.attitude)

@@ -70,16 +70,23 @@ def test_that_a_constant_tilt_error_is_learned_in_two_seconds_within_a_twentieth
     assert not observer.at_limit
 
 
-def test_that_the_offset_stays_in_the_world_frame_while_the_vehicle_turns() -> None:
+def test_that_the_offset_stays_in_the_world_frame_while_the_vehicle_turns_and_tilts() -> None:
     # Arrange: the estimator's tilt error is about the world's axes; the vehicle yaws at 0.5 rad/s
+    # while its commands tilt 2 deg and circle slowly (a learner in the body frame, or one that
+    # mixed up the yaw terms of the commanded axis, turns the offset with the heading)
     error = (math.radians(1.5), 0.0)
     observer = AttitudeOffsetObserver(TAU, averaging_s=0.5)
+
+    def turning(t: float) -> tuple[float, float, float]:
+        return (math.radians(2.0) * math.sin(0.3 * t), math.radians(2.0) * math.cos(0.3 * t), 0.5 * t)
+
     # Act
-    offsets = fly(observer, 8.0, error, command=lambda t: (0.0, 0.0, 0.5 * t))
-    # Assert: the same world offset at every heading after the first two seconds
+    offsets = fly(observer, 12.0, error, command=turning)
+    # Assert: the same world offset at every heading after the first two seconds (within the
+    # second-order term of a 1.5 deg error on a 2 deg tilt)
     ex, ey = expected(error)
     worst = max(math.hypot(ox - ex, oy - ey) for ox, oy in offsets[200:])
-    assert math.degrees(worst) < 0.05, math.degrees(worst)
+    assert math.degrees(worst) < 0.1, math.degrees(worst)
 
 
 def test_that_commands_held_exactly_leave_no_offset_even_through_a_slower_loop() -> None:
