@@ -186,7 +186,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the mocap frame rate becomes HZ (at most --mocap-rate, the tick rate) from T (repeatable)")
     faults.add_argument("--mocap-body-offset", type=_BODY_OFFSET, default=None, metavar="ROLL_DEG,PITCH_DEG,YAW_DEG",
                         help="the markers' frame set off the vehicle's axes: every mocap attitude is the true one "
-                             "turned by this body-frame rotation (the position stays the vehicle's)")
+                             "turned by this body-frame rotation vector (the position stays the vehicle's); write "
+                             "--mocap-body-offset=-3,1.5,0 when the first angle is negative")
     faults.add_argument("--estimate-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
                         help="the autopilot's horizontal estimate (LOCAL_POSITION_NED, ODOMETRY) holds still and "
                              "reports no horizontal velocity, whatever the vehicle does (repeatable)")

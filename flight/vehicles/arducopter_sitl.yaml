@@ -34,6 +34,7 @@ controller:
   bias_compensation: true
   # With mocap: learn the tilt the autopilot holds off its commands and cancel it. EKF3 holds its
   # tilt (with mocap in the loop the six seed missions flew the same with it and without), but the
-  # learned bias above alone would pull the vehicle 4.7 cm per 3 deg that the mocap's body frame
-  # sits off the vehicle's; with both, the misalignment cancels (tests/e2e/test_fault_flights.py).
+  # learned bias above alone would pull the vehicle g * 3 deg / kp (8.6 cm at this kp 6) when the
+  # mocap's body frame sits 3 deg off the vehicle's; with both, the misalignment cancels
+  # (tests/e2e/test_fault_flights.py, on the nano).
   attitude_offset_compensation: true

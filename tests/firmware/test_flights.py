@@ -91,6 +91,18 @@ def test_that_a_mission_flies_on_fresh_firmware_with_its_estimate_as_pose(
         assert beaten, f"{name} on {firmware.name}: average |error| x/y/z {flown} m, seed's Table I {seed} m"
 
 
+def error_after_10_s_of_hold(run_dir: Path) -> tuple[float, float, float]:
+    """Average |position error| per axis over a hover's HOLD from 10 s after it began, m."""
+    samples = np.genfromtxt(run_dir / "samples.csv", delimiter=",", skip_header=1)
+    col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+    hold = samples[samples[:, col["phase"]] == 7]
+    settled = hold[hold[:, col["t_s"]] >= hold[0, col["t_s"]] + 10.0]
+    error = np.abs(settled[:, [col["x_m"], col["y_m"], col["z_m"]]] - settled[:, [col["x_des_m"], col["y_des_m"], col["z_des_m"]]])
+    assert len(settled) > 1000
+    x, y, z = (float(v) for v in error.mean(axis=0))
+    return x, y, z
+
+
 def test_that_a_vehicle_25_percent_heavier_than_its_profile_does_not_sag_after_10_s(
     start_firmware_instance: StartFirmware, tmp_path: Path,
 ) -> None:
@@ -102,16 +114,11 @@ def test_that_a_vehicle_25_percent_heavier_than_its_profile_does_not_sag_after_1
                  extra_args=["--pose-source", "autopilot"])
     # Assert: no sag once the learned bias has settled (the seed's PD law sags about 21 cm here)
     assert flight.returncode == 0, flight.describe()
-    samples = np.genfromtxt(tmp_path / "run" / "samples.csv", delimiter=",", skip_header=1)
-    col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
-    hold = samples[samples[:, col["phase"]] == 7]
-    settled = hold[hold[:, col["t_s"]] >= hold[0, col["t_s"]] + 10.0]
-    error = np.abs(settled[:, [col["x_m"], col["y_m"], col["z_m"]]] - settled[:, [col["x_des_m"], col["y_des_m"], col["z_des_m"]]])
-    assert len(settled) > 1000
-    x, y, z = error.mean(axis=0)
-    # The target is 2 cm; measured 1.7, 2.0 and 2.1 cm over three fresh starts (barometric height wanders
-    # about a centimetre): the bound leaves that wander, far from the seed's law's 21 cm of sag.
-    assert z < 0.025, f"average |error| x/y/z after 10 s: {error.mean(axis=0)} m"
-    # x and y are not what a mass error moves; on PX4 SIH's GNSS estimate they wander 1.5-3.4 cm in
-    # hover at the profile's own mass too (the README's firmware table)
-    assert x < 0.04 and y < 0.04, f"average |error| x/y/z after 10 s: {error.mean(axis=0)} m"
+    x, y, z = error_after_10_s_of_hold(tmp_path / "run")
+    # The target is 2 cm; measured 1.6-2.1 cm over fresh starts (barometric height wanders about a
+    # centimetre): the bound leaves that wander, far from the seed's law's 21 cm of sag. With mocap in
+    # the loop the target holds on every axis (test_mocap_flights.py).
+    assert z < 0.025, f"average |error| x/y/z after 10 s: {(x, y, z)} m"
+    # x and y are not what a mass error moves; on PX4 SIH's GNSS estimate they wander 1.5-4.0 cm in
+    # hover at the profile's own mass too (the README's firmware table; 4.04 cm in one CI run)
+    assert x < 0.05 and y < 0.05, f"average |error| x/y/z after 10 s: {(x, y, z)} m"

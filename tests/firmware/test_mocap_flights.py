@@ -30,13 +30,14 @@ from flight.flightplan import make_flight_plan
 from flight.mission import Mission, load_mission
 from tests.firmware.conftest import StartFirmware
 from tests.firmware.firmware import (
+    PX4,
     REPO_ROOT,
     Firmware,
     FlightRun,
     fly,
     mocap_bridge,
 )
-from tests.firmware.test_flights import SEED_TABLE_I
+from tests.firmware.test_flights import SEED_TABLE_I, error_after_10_s_of_hold
 
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
@@ -72,8 +73,8 @@ SPEED = {"px4": 5.0, "ardupilot": 5.0}
 # Every mission meets its target on both firmware. PX4 SIH did not until the px4_sih profile's
 # attitude-offset compensation (flight.control.attitude_offset): its EKF2 held roll 1-2 deg off the
 # truth, and the vehicle flew 2.0-4.6 cm off in x or y (hover 2.6 / 1.4 cm, the slow helix 4.0 /
-# 2.0 cm); with it, in two runs, the hover 0.9 / 0.5-0.6 cm, the helix 0.9-1.2 / 0.8-1.3 cm, the
-# zig-zag's x (the tightest, seed 1.5 cm) 1.1 cm.
+# 2.0 cm); with it, in five runs, the hover 0.8-1.0 / 0.5-0.6 cm, the helix 0.9-1.2 / 0.8-1.3 cm,
+# the zig-zag's x (the tightest, seed 1.5 cm) 1.1-1.2 cm.
 
 # Outcomes seen on firmware that are not the tracking's: the test stops there as an expected
 # failure instead of judging figures of a flight that did not end as flown.
@@ -237,3 +238,25 @@ def test_that_a_mission_flies_on_fresh_firmware_with_mocap_in_the_loop(
     events = [e.get("event", "") for e in summary["events"]]
     assert "landed" in events and "disarmed" in events, context
     assert within, f"{name} on {firmware.name} with mocap in the loop: average |error| x/y/z {flown} m, target {target} m"
+
+
+def test_that_a_vehicle_25_percent_heavier_than_its_profile_hovers_within_2_cm_with_mocap_in_the_loop(
+    start_firmware_instance: StartFirmware, tmp_path: Path,
+) -> None:
+    # Fixture: PX4 SIH weighing 1.25 kg while the px4_sih profile (and MPC_THR_HOVER) believe 1.0 kg,
+    # navigating on the forwarded mocap: the mass error alone, without the GNSS estimate's wander
+    mission_path = MISSIONS / "hover.yaml"
+    mission = load_mission(mission_path)
+    running = start_firmware_instance(PX4, speed=SPEED["px4"], extra_args=[*START_ARGS["px4"], "--param", "SIH_MASS=1.25"])
+    port = _free_udp_port()
+    # Test
+    with mocap_bridge(running, mission, port, tmp_path / "bridge.log", timeout_s=60.0) as bridge:
+        flight = fly(running, mission_path, tmp_path / "run", timeout_s=_timeout_s(PX4, running.speed, mission),
+                     extra_args=["--pose-source", f"mocap:udpin:127.0.0.1:{port}", "--forward-mocap"])
+    # Assert: issue 11's target, within 2 cm on every axis after 10 s
+    context = flight.describe() + "\nbridge:\n" + bridge.output()
+    if flight.returncode != 0 and (summary := flight.summary()) is not None and (PX4.name, summary["outcome"]) in KNOWN_OUTCOMES:
+        pytest.xfail(KNOWN_OUTCOMES[PX4.name, summary["outcome"]])
+    assert flight.returncode == 0, context
+    error = error_after_10_s_of_hold(tmp_path / "run")
+    assert all(e < MOCAP_TARGET_M for e in error), f"average |error| x/y/z after 10 s: {error} m (target 2 cm)"
