@@ -258,7 +258,7 @@ class MocapModel:
         The only source of randomness; same seed, same samples.
     """
 
-    __slots__ = ("_burst_end_s", "_faults", "_last", "_next_frame", "_noise", "_noise_at", "_queue",
+    __slots__ = ("_body_offset", "_burst_end_s", "_faults", "_last", "_next_frame", "_noise", "_noise_at", "_queue",
                  "_rate_slot", "_rng", "config", "counts")  # fmt: skip
 
     def __init__(self, config: MocapConfig, rng: np.random.Generator) -> None:
@@ -279,6 +279,8 @@ class MocapModel:
         # rest of the frame); consumed six per frame in order, so still one seed -> one run.
         self._noise: list[float] = []
         self._noise_at = 0
+        # The markers' body-frame offset, None when there is none (checked once, not per frame).
+        self._body_offset = config.body_offset_rad if any(config.body_offset_rad) else None
 
     def next_capture_time_s(self) -> float:
         """Grid instant of the next frame not yet taken or skipped, s."""
@@ -320,8 +322,8 @@ class MocapModel:
         x, y, z = state.position_m
         position = (x + sp * n[i], y + sp * n[i + 1], z + sp * n[i + 2])
         attitude = state.attitude
-        if cfg.body_offset_rad != (0.0, 0.0, 0.0):
-            attitude = _perturb(attitude, *cfg.body_offset_rad)
+        if self._body_offset is not None:
+            attitude = _perturb(attitude, *self._body_offset)
         return position, _perturb(attitude, sa * n[i + 3], sa * n[i + 4], sa * n[i + 5])
 
     def _capture_faulty(self, capture_time_s: float, frame: int, state: RigidBodyState) -> None:
