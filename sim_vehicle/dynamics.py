@@ -90,6 +90,10 @@ class Quadrotor:
         Share of its commanded thrust each rotor gives (rotor order of
         :mod:`sim_vehicle.motors`), in ``(0, 1]``: a weak motor.  The attitude loop
         does not know it (it mixes for healthy rotors), as on a real vehicle.
+    liftoff_speed_m_s:
+        A vehicle lifting off stays on the floor until its climb rate reaches this
+        (ArduPilot SITL's ground contact, :mod:`sim_vehicle.physics_kernel`); 0: it
+        leaves in the first step its thrust exceeds its weight.
 
     A payload and an external force (a gust) are arguments of :meth:`advance_steps`:
     the payload's mass is added at the centre of mass, spread like the airframe's, so
@@ -107,6 +111,7 @@ class Quadrotor:
         wind_m_s: Vector3 = (0.0, 0.0, 0.0),
         gains: AttitudeGains | None = None,
         motor_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0),
+        liftoff_speed_m_s: float = 0.0,
     ) -> None:
         if not (math.isfinite(physics_rate_hz) and physics_rate_hz >= MIN_PHYSICS_RATE_HZ):
             raise ValueError(
@@ -119,12 +124,14 @@ class Quadrotor:
         scale = tuple(float(v) for v in motor_scale)
         if len(scale) != 4 or not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in scale):
             raise ValueError(f"motor_scale must be four shares in (0, 1], got {motor_scale!r}")
+        if not (math.isfinite(liftoff_speed_m_s) and liftoff_speed_m_s >= 0.0):
+            raise ValueError(f"liftoff_speed_m_s must be a finite speed >= 0, got {liftoff_speed_m_s!r}")
         self.motor_scale: tuple[float, float, float, float] = (scale[0], scale[1], scale[2], scale[3])
         self.profile = profile
         self.physics_rate_hz = float(physics_rate_hz)
         self.wind_m_s: Vector3 = wind
         self.gains = gains if gains is not None else AttitudeGains.for_profile(profile)
-        self._params = kernel_params(profile, wind, self.motor_scale, 1.0 / self.physics_rate_hz)
+        self._params = kernel_params(profile, wind, self.motor_scale, 1.0 / self.physics_rate_hz, liftoff_speed_m_s)
         # The payload (kg) and external force (N, ENU) the parameters hold now.
         self._load: tuple[float, Vector3] = (0.0, (0.0, 0.0, 0.0))
         self._gains = self.gains.as_array()

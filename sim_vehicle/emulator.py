@@ -28,6 +28,7 @@ from sim_vehicle.dynamics import Quadrotor
 from sim_vehicle.estimate import EstimateError, EstimateErrorConfig, FrozenEstimate
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
+from sim_vehicle.smoothing import SensorSmoothing
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
 from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
 
@@ -97,6 +98,12 @@ class EmulatorConfig:
     """Payloads, gusts and a weak motor (the mocap's faults are in ``mocap``)."""
     estimate: EstimateErrorConfig = field(default_factory=EstimateErrorConfig)
     """The error of the autopilot's estimate (LOCAL_POSITION_NED, ODOMETRY) against the truth."""
+    liftoff_speed_m_s: float = 0.0
+    """A vehicle lifting off stays on the floor until its climb rate reaches this (0: it leaves in
+    the first physics step its thrust exceeds its weight), as in ArduPilot SITL's ground contact."""
+    sensor_smoothing_s: float = 0.0
+    """Time constant of the tracker the sensors and the mocap see the physics through
+    (:mod:`sim_vehicle.smoothing`, ArduPilot SITL's 0.1 s; 0: the physics as it is)."""
     control_delay_s: float = 0.0
     """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
     (whole ticks): a firmware's sensing, estimation and scheduling delays."""
@@ -202,9 +209,14 @@ class VehicleSim:
         self._tick_s = config.tick_s
         self._steps = config.steps_per_tick
         faults = config.vehicle_faults
-        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale)
+        self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale,
+                              liftoff_speed_m_s=config.liftoff_speed_m_s)
         self.faults = FaultSchedule(faults, self.quad) if faults.scheduled else None
         self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
+        self._smoothing = SensorSmoothing(config.sensor_smoothing_s, self.state) if config.sensor_smoothing_s > 0.0 else None
+        self.sensed_state: RigidBodyState = self.state
+        """The state the autopilot's sensors and the mocap see (:mod:`sim_vehicle.smoothing`): the
+        physics' own unless smoothed."""
         flavour = ArduCopterAutopilot if config.flavour == "ardupilot" else Px4Autopilot
         self.autopilot: Px4Autopilot = flavour(config.vehicle, config.autopilot)
         self.mocap = MocapModel(config.mocap, np.random.default_rng(config.seed))
@@ -256,7 +268,13 @@ class VehicleSim:
         else:
             self.state = self.faults.advance(self.state, setpoint, self.tick_index * self._steps, self._steps)
         self.tick_index += 1
-        self.mocap.capture(self.time_s, self.state)
+        smoothing = self._smoothing
+        if smoothing is None:
+            self.sensed_state = self.state
+        else:
+            smoothing.advance(self._tick_s, self.state)
+            self.sensed_state = smoothing.sensed(self.state)
+        self.mocap.capture(self.time_s, self.sensed_state)
         if self.estimate is not None:
             self.estimate.advance(self.time_s, airborne=not self.state.on_ground)
 

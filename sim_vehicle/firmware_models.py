@@ -56,6 +56,12 @@ class FirmwareModel:
         turns it through its first seconds, which shakes x and y.
     spool_delay_s, spool_time_s:
         After arming, no lift for ``spool_delay_s``, then a linear spool-up over ``spool_time_s``.
+    liftoff_speed_m_s:
+        A vehicle lifting off stays on the floor until its climb rate reaches this (0: it leaves
+        as soon as its thrust exceeds its weight).
+    sensor_smoothing_s:
+        Time constant of the tracker through which the sensors (hence the estimate) and the
+        firmware simulator's truth see the physics (:mod:`sim_vehicle.smoothing`; 0: none).
     source:
         Where the numbers come from.
     """
@@ -69,6 +75,8 @@ class FirmwareModel:
     start_yaw_rad: float = 0.0
     spool_delay_s: float = 0.0
     spool_time_s: float = 0.0
+    liftoff_speed_m_s: float = 0.0
+    sensor_smoothing_s: float = 0.0
     source: str = ""
 
     def airframe(self, vehicle: VehicleProfile) -> VehicleProfile:
@@ -126,10 +134,23 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         control_delay_s=0.01,
         # SITL's quad boots facing 4.7 deg west of north: the first yaw is 1.653 rad ENU.
         start_yaw_rad=1.6533,
-        # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, lifted off at 46.02 s with the
+        # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, seen to lift off at 46.02 s with the
         # stack asking 0.45-0.50 against a hover at 0.369: no lift for 2.3 s, then MOT_SPOOL_TIME's 0.5 s.
+        # (The dataflash log of another take-off: MOTB.ThrOut 0 for 2.48 s after arming, then the
+        # command in full; the linear spool from 2.3 to 2.8 s gives the same impulse.)
         spool_delay_s=2.3,
         spool_time_s=0.5,
+        # SITL's ground contact (SIM_Aircraft::update_position, GROUND_BEHAVIOR_NO_MOVEMENT) puts a
+        # vehicle back on the floor in every physics step in which it is still within 1 mm of it,
+        # removing only a downward velocity: a vehicle lifting off stays there, its climb rate
+        # growing, until it climbs 1 mm in one step, 1.2 m/s at SIM_RATE_HZ 1200. Its dataflash log
+        # (SIM2.PD held at the floor for 0.58 s while SIM2.VD grew to -1.23 m/s, then released)
+        # shows it, and the overshoot it leaves: 16 cm above a take-off asking 0.5 m/s.
+        liftoff_speed_m_s=1.2,
+        # ... and feeds its sensors and SIM_STATE from a tracker of the physics (Aircraft::smooth_sensors,
+        # time constant 0.1 s): on the floor they creep up to the climb rate times 0.1 s (SIM.Alt
+        # 0.12 m at the release), and the stack sees the vehicle leave that much early.
+        sensor_smoothing_s=0.1,
         source="ArduCopter SITL (ArduPilot master 90700977c553), measured by benchmarks/fidelity.py",
     ),
 })

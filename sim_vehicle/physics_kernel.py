@@ -28,10 +28,13 @@ once per step with its output held, like a real autopilot's rate loop.
 
 Ground contact: while ``on_ground`` the vehicle is held on the floor, level, at its
 yaw, with zero velocity; its rotors keep following their commands.  It lifts off in
-the first step in which the rotors' total thrust exceeds its weight.  When an
-airborne vehicle reaches ``z < 0`` it is put back on the floor and its downward
-velocity is removed; if its thrust is then below its weight it comes to rest
-(levelled, stopped: the legs and friction take the load).
+the first step in which the rotors' total thrust exceeds its weight; or, given a
+lift-off speed (ArduPilot SITL's contact, :mod:`sim_vehicle.firmware_models`), it
+stays held while the excess thrust builds an upward velocity (never a downward
+one), and leaves once that reaches the lift-off speed.  When an airborne vehicle
+reaches ``z < 0`` it is put back on the floor and its downward velocity is
+removed; if its thrust is then below its weight it comes to rest (levelled,
+stopped: the legs and friction take the load).
 
 Frames and units: world ENU (z up), body FLU, SI units, quaternions ``(w, x, y, z)``
 rotating body vectors into the world.
@@ -62,11 +65,13 @@ __all__ = ["STATE_SIZE", "compile_kernels", "integrate", "kernel_params", "set_l
 # Layout of the parameter array handed to the kernel.
 # mass, gravity, inertia xyz, drag xyz, wind xyz, rotor offset d, yaw torque per thrust,
 # f_max per rotor, dt, rotor lag decay over dt/2 and over dt, external force xyz (world),
-# each rotor's share of its commanded thrust (a weak motor).
+# each rotor's share of its commanded thrust (a weak motor), the speed a lifting vehicle leaves the
+# floor at (0: at once).
 (_MASS, _G, _JX, _JY, _JZ, _DX, _DY, _DZ, _WX, _WY, _WZ) = range(11)
 (_ARM, _KYAW, _FMAX, _DT, _EH, _EF) = range(11, 17)
 (_FX, _FY, _FZ, _S0, _S1, _S2, _S3) = range(17, 24)
-_PARAMS = 24
+_LIFTOFF = 24
+_PARAMS = 25
 
 STATE_SIZE = 18
 """Length of the state tuple the kernel takes and returns: position 0-2, velocity 3-5,
@@ -74,11 +79,13 @@ quaternion 6-9, rates 10-12, rotor thrusts 13-16, on_ground 17 (0.0 or 1.0)."""
 
 
 def kernel_params(profile: VehicleProfile, wind_m_s: Vector3, motor_scale: tuple[float, float, float, float],
-                  dt: float) -> np.ndarray:
+                  dt: float, liftoff_speed_m_s: float = 0.0) -> np.ndarray:
     """The kernel's parameter array for ``profile`` with no payload and no external force.
 
     ``wind_m_s`` world ENU, m/s; ``motor_scale`` each rotor's share of its command;
-    ``dt`` the physics step, s.  Shape ``(24,)``.
+    ``dt`` the physics step, s; ``liftoff_speed_m_s`` the climb rate at which a vehicle
+    lifting off leaves the floor (0: in the first step its thrust exceeds its weight).
+    Shape ``(25,)``.
     """
     params = np.zeros(_PARAMS)
     params[_MASS] = profile.mass_kg
@@ -93,6 +100,7 @@ def kernel_params(profile: VehicleProfile, wind_m_s: Vector3, motor_scale: tuple
     params[_EH] = decay_factor(0.5 * dt, profile.motor_time_constant_s)
     params[_EF] = decay_factor(dt, profile.motor_time_constant_s)
     params[_S0 : _S3 + 1] = motor_scale
+    params[_LIFTOFF] = liftoff_speed_m_s
     return params
 
 
@@ -243,7 +251,15 @@ def _make_advance(fingerprint: int) -> Any:
             n2 = rotor_thrust_after(f2, c2, ef)
             n3 = rotor_thrust_after(f3, c3, ef)
             if grounded:
-                if n0 + n1 + n2 + n3 + rest_force <= 0.0:
+                net = n0 + n1 + n2 + n3 + rest_force
+                if p[_LIFTOFF] > 0.0:
+                    # Held on the floor while the climb rate builds (ArduPilot SITL's contact),
+                    # never a downward one: it leaves once it reaches the lift-off speed.
+                    vz = max(vz + net / p[_MASS] * dt, 0.0)
+                    if vz < p[_LIFTOFF]:
+                        f0, f1, f2, f3 = n0, n1, n2, n3
+                        continue
+                elif net <= 0.0:
                     f0, f1, f2, f3 = n0, n1, n2, n3
                     continue
                 grounded = False

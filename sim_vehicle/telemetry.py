@@ -187,7 +187,7 @@ class Telemetry:
 
     def _estimate(self) -> tuple[Vector3, Vector3]:
         """Position and velocity as the autopilot's estimator reports them (ENU)."""
-        s = self._sim.state
+        s = self._sim.sensed_state
         error = self._sim.estimate
         if error is None:
             return s.position_m, s.velocity_m_s

@@ -298,6 +298,47 @@ def test_that_lift_off_happens_exactly_when_thrust_exceeds_weight(
     assert (state.position_m[2] > 0.0) is lifts_off
 
 
+def test_that_with_a_lift_off_speed_the_vehicle_is_held_on_the_floor_until_its_climb_rate_reaches_it(
+    nano: VehicleProfile,
+) -> None:
+    # Fixture: ArduPilot SITL's contact (1.2 m/s); a lag-free airframe so that the excess thrust
+    # (0.2 g) is there from the first step: held until t = 1.2 / (0.2 g) = 0.612 s
+    profile = dataclasses.replace(without_drag(nano), motor_time_constant_s=1e-6)
+    quad = Quadrotor(profile, liftoff_speed_m_s=1.2)
+    setpoint = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(1.2 * profile.mass_kg * G))
+    release_s = 1.2 / (0.2 * G)
+
+    # Test
+    held = quad.advance(quad.initial_state(), setpoint, release_s - 0.01)
+    free = quad.advance(held, setpoint, 0.02)
+
+    # Assert: on the floor, its climb rate growing at 0.2 g; then off at 1.2 m/s, not at rest
+    assert held.on_ground
+    assert held.position_m == (0.0, 0.0, 0.0)
+    assert held.velocity_m_s[2] == pytest.approx(0.2 * G * (release_s - 0.01), abs=2e-3)
+    assert not free.on_ground
+    assert free.velocity_m_s[2] == pytest.approx(1.2 + 0.2 * G * 0.01, abs=5e-3)
+    assert 0.0 < free.position_m[2] < 0.02 * 1.3
+
+
+def test_that_a_held_vehicle_whose_thrust_falls_below_its_weight_loses_its_climb_rate_and_stays(
+    nano: VehicleProfile,
+) -> None:
+    # Fixture: 0.3 s of 1.2 weights (0.59 m/s built), then 0.8 weights
+    profile = dataclasses.replace(without_drag(nano), motor_time_constant_s=1e-6)
+    quad = Quadrotor(profile, liftoff_speed_m_s=1.2)
+    up = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(1.2 * profile.mass_kg * G))
+    down = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(0.8 * profile.mass_kg * G))
+
+    # Test
+    state = quad.advance(quad.advance(quad.initial_state(), up, 0.3), down, 1.0)
+
+    # Assert: never a downward climb rate on the floor, and never off it
+    assert state.on_ground
+    assert state.position_m == (0.0, 0.0, 0.0)
+    assert state.velocity_m_s[2] == 0.0
+
+
 def test_that_a_dropped_vehicle_never_goes_below_the_floor_and_comes_to_rest(
     profile: VehicleProfile,
 ) -> None:
