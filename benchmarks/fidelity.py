@@ -86,6 +86,11 @@ def variant(name: str, factor: float, seed: int, folder: Path) -> Path:
     raw["name"] = name
     emulator = dict(raw.get("emulator") or {})
     emulator["seed"] = seed
+    # Both firmware simulators rest their vehicle at their origin; the emulator would rest it under
+    # the first waypoint. A mission starting elsewhere (the helix, at x = 1 m) then took off straight
+    # up on the emulator but climbed and flew level to its start on the firmware, a take-off 2 s
+    # longer: the emulator starts where the firmware does.
+    emulator["start_m"] = [0.0, 0.0, 0.0]
     raw["emulator"] = emulator
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{name}-x{factor:g}-s{seed}.yaml"
