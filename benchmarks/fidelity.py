@@ -6,8 +6,9 @@ with its firmware model, ``sim_vehicle/firmware_models.py``):
 
 * **missions**: every seed mission at its own speed and ``--faster`` times faster, with the
   autopilot's estimate as pose: Table I (average position error) and Table II (average velocity
-  error) per axis, the firmware's from one flight from a fresh start, the emulator's the mean over
-  ``--seeds`` seeds, and the ratio emulator / firmware of each;
+  error) per axis, the firmware's from one flight from a fresh start (the mean of
+  ``--short-flights``, each from a fresh start, for a mission flown for less than 15 s), the
+  emulator's the mean over ``--seeds`` seeds, and the ratio emulator / firmware of each;
 * **steps**: ``missions/identification/roll_step.yaml`` (on the autopilot's estimate) and
   ``climb_step.yaml`` (mocap in the loop: the firmware's ground truth through ``sim-mocap-bridge``,
   so that PX4's estimator wander does not blur the response): rise time and overshoot on both, and
@@ -42,6 +43,7 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from flight.flightplan import make_flight_plan
 from flight.identification import StepResponse, step_of_samples
 from flight.mission import load_mission
 from flight.offboard.result import SAMPLE_COLUMNS
@@ -152,7 +154,25 @@ def _triple(values: Sequence[float], digits: int = 2) -> str:
     return " / ".join(f"{v:.{digits}f}" for v in values)
 
 
-def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, factors: Sequence[float]) -> list[dict[str, Any]]:
+SHORT_S = 15.0
+"""A mission flown for less than this (trajectory and hold) is flown several times on the firmware."""
+
+
+def firmware_flights(mission: Path, short_flights: int) -> int:
+    """How many fresh-start firmware flights a row's firmware figure is the mean of.
+
+    A short mission's average error is one or two samples of the estimate's wander (PX4's EKF2:
+    correlation 3-4 s): go2waypoint's 5 s on PX4 SIH read 4.9 / 1.7 cm in x / y in one run and
+    2.9 / 4.7 cm in the next. So a mission flown for less than ``SHORT_S`` is flown
+    ``short_flights`` times, the others once.
+    """
+    loaded = load_mission(mission)
+    flown_s = make_flight_plan(loaded).trajectory.duration_s + loaded.hold_s
+    return short_flights if flown_s < SHORT_S else 1
+
+
+def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, factors: Sequence[float],
+             short_flights: int = 3) -> list[dict[str, Any]]:
     """Table I/II of every seed mission at each speed factor, on the firmware and its flavour."""
     rows: list[dict[str, Any]] = []
     plan = [(name, factor) for factor in factors for name in SEED_MISSIONS]
@@ -164,19 +184,23 @@ def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, fact
                 lambda p: _fly_emulator(firmware, p, out / "emulator" / firmware.name / p.stem, "estimate"), paths))
     for name, factor in plan:
         path = variant(name, factor, 0, out / "missions")
-        real = _fly_firmware(firmware_dir, firmware, path, out / "firmware" / firmware.name / path.stem, "estimate")
+        flights = firmware_flights(path, short_flights)
+        real = [s for s in (_fly_firmware(firmware_dir, firmware, path,
+                                          out / "firmware" / firmware.name / f"{path.stem}-f{i}", "estimate")
+                            for i in range(flights)) if s is not None]
         ok = [s for s in emulated[(name, factor)] if s is not None]
         row: dict[str, Any] = {"firmware": firmware.name, "mission": name, "speed": factor,
-                               "emulator_flights": f"{len(ok)}/{seeds}"}
-        if real is not None and ok:
-            pos_f, vel_f = _errors(real)
+                               "emulator_flights": f"{len(ok)}/{seeds}", "firmware_flights": f"{len(real)}/{flights}"}
+        if real and ok:
+            pos_f = list(np.mean([_errors(s)[0] for s in real], axis=0))
+            vel_f = list(np.mean([_errors(s)[1] for s in real], axis=0))
             pos_e = list(np.mean([_errors(s)[0] for s in ok], axis=0))
             vel_e = list(np.mean([_errors(s)[1] for s in ok], axis=0))
             row.update(position_firmware=pos_f, position_emulator=pos_e, velocity_firmware=vel_f, velocity_emulator=vel_e,
                        position_ratio=[e / f for e, f in zip(pos_e, pos_f, strict=True)],
                        velocity_ratio=[e / f for e, f in zip(vel_e, vel_f, strict=True)])
         else:
-            row["failed"] = "firmware" if real is None else "emulator"
+            row["failed"] = "firmware" if not real else "emulator"
         rows.append(row)
         _print_mission(row)
     return rows
@@ -301,6 +325,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--only", choices=["missions", "steps"], default=None)
     parser.add_argument("--seeds", type=int, default=5, help="emulator flights per mission (mean)")
     parser.add_argument("--faster", type=float, default=1.5, help="the second speed, as a factor of the mission's")
+    parser.add_argument("--short-flights", type=int, default=3,
+                        help=f"firmware flights (mean) of a mission flown for less than {SHORT_S:g} s (others: one)")
     parser.add_argument("--out", type=Path, default=REPO / "logs" / "fidelity")
     parser.add_argument("--record", action="store_true", help=f"write the firmware's step responses to {RECORD.relative_to(REPO)}")
     args = parser.parse_args(argv)
@@ -315,7 +341,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.only in (None, "steps"):
             report["steps"][firmware.name] = steps(firmware_dir, firmware, args.out)
         if args.only in (None, "missions"):
-            report["missions"] += missions(firmware_dir, firmware, args.out, args.seeds, (1.0, args.faster))
+            report["missions"] += missions(firmware_dir, firmware, args.out, args.seeds, (1.0, args.faster),
+                                           args.short_flights)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "fidelity.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
     if report["missions"]:
