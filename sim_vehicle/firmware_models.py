@@ -106,8 +106,14 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         hover_thrust_param=0.5,
         # The measured roll step starts 0.136 s after it is asked for (10 % of the way), the
         # emulator's loop alone 0.084 s: EKF2, the rate loop's scheduling and the link at --speed 5
-        # (a millisecond of the wall is 5 ms of SIH's time) add 50 ms.
-        control_delay_s=0.05,
+        # (a millisecond of the wall is 5 ms of SIH's time) add about 50 ms there. Smooth commands
+        # say less: through trajectory 1 (x1 and x1.5) the firmware's ATTITUDE follows the roll asked
+        # for as a 0.10 s delay and a 0.11-0.12 s lag, the emulator's with 50 ms as 0.18 s and 0.11 s,
+        # with 30 ms 0.14-0.15 s and 0.12-0.14 s; and with 50 ms trajectory 1 at 1.5x tracked 1.4-1.5x
+        # worse than on the firmware (11.4 / 11.8 / 9.5 cm against 8.2 / 7.6 / 6.4). 30 ms keeps the
+        # step's delay within the pinned 40 ms (tests/e2e/test_fidelity.py) and every seed mission at
+        # both speeds within 1.5x; 20 ms would leave the step's pin.
+        control_delay_s=0.03,
         # SIH starts facing north: ATTITUDE_QUATERNION's first yaw is 1.571 rad ENU.
         start_yaw_rad=1.5708,
         source="PX4 SITL SIH (PX4-Autopilot main 02e73e3b6f48), measured by benchmarks/fidelity.py",

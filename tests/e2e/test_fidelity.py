@@ -76,7 +76,8 @@ def _px4_roll_delays(fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], *
 
 def test_that_the_px4_flavour_delays_a_roll_step_as_the_firmware_did(
         fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
-    # Fixture / Test: PX4's 50 ms between a setpoint and its attitude loop, modelled
+    # Fixture / Test: PX4's delay between a setpoint and its attitude loop, modelled (30 ms more than
+    # the emulator's own: the step's 50 ms, less what smooth commands showed, firmware_models.py)
     delays = _px4_roll_delays(fly_lockstep)
     # Assert
     recorded = RECORDED["px4"]["roll_step"]["delay_s"]
