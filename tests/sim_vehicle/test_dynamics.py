@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -298,14 +299,20 @@ def test_that_lift_off_happens_exactly_when_thrust_exceeds_weight(
     assert (state.position_m[2] > 0.0) is lifts_off
 
 
+def held_until_1_2_m_s(nano: VehicleProfile) -> tuple[Quadrotor, Callable[[float], AttitudeSetpoint]]:
+    """ArduPilot SITL's contact (lift-off at 1.2 m/s) on a lag-free nano without drag, and level
+    setpoints of a given number of weights: the thrust asked is there from the first step."""
+    profile = dataclasses.replace(without_drag(nano), motor_time_constant_s=1e-6)
+    return Quadrotor(profile, liftoff_speed_m_s=1.2), lambda weights: AttitudeSetpoint(
+        (1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(weights * profile.mass_kg * G))
+
+
 def test_that_with_a_lift_off_speed_the_vehicle_is_held_on_the_floor_until_its_climb_rate_reaches_it(
     nano: VehicleProfile,
 ) -> None:
-    # Fixture: ArduPilot SITL's contact (1.2 m/s); a lag-free airframe so that the excess thrust
-    # (0.2 g) is there from the first step: held until t = 1.2 / (0.2 g) = 0.612 s
-    profile = dataclasses.replace(without_drag(nano), motor_time_constant_s=1e-6)
-    quad = Quadrotor(profile, liftoff_speed_m_s=1.2)
-    setpoint = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(1.2 * profile.mass_kg * G))
+    # Fixture: 1.2 weights, an excess of 0.2 g: held until t = 1.2 / (0.2 g) = 0.612 s
+    quad, level = held_until_1_2_m_s(nano)
+    setpoint = level(1.2)
     release_s = 1.2 / (0.2 * G)
 
     # Test
@@ -325,13 +332,10 @@ def test_that_a_held_vehicle_whose_thrust_falls_below_its_weight_loses_its_climb
     nano: VehicleProfile,
 ) -> None:
     # Fixture: 0.3 s of 1.2 weights (0.59 m/s built), then 0.8 weights
-    profile = dataclasses.replace(without_drag(nano), motor_time_constant_s=1e-6)
-    quad = Quadrotor(profile, liftoff_speed_m_s=1.2)
-    up = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(1.2 * profile.mass_kg * G))
-    down = AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), profile.normalized_thrust(0.8 * profile.mass_kg * G))
+    quad, level = held_until_1_2_m_s(nano)
 
     # Test
-    state = quad.advance(quad.advance(quad.initial_state(), up, 0.3), down, 1.0)
+    state = quad.advance(quad.advance(quad.initial_state(), level(1.2), 0.3), level(0.8), 1.0)
 
     # Assert: never a downward climb rate on the floor, and never off it
     assert state.on_ground
