@@ -16,7 +16,7 @@ forward).  On the floor with a climb rate ``v`` building, it rises to about ``v 
 floor: the estimate and the motion capture see the vehicle creep up (12 cm at the 1.2 m/s of
 release), and the stack's lift-off detection fires that much before the vehicle leaves.  The
 dataflash log of a take-off shows both: ``SIM2.PD`` held at the floor for 0.58 s while ``SIM.Alt``
-crept to 0.12 m, then joined it within 0.5 s of the release.
+crept to 0.12 m, then joined it about 0.6 s after the release.
 """
 
 from __future__ import annotations
