@@ -13,15 +13,16 @@ axis, which already carries the offset.
 Motion capture measures the true attitude.  :class:`AttitudeOffsetObserver` runs the commands
 through a first-order model of the autopilot's attitude loop (the vehicle profile's
 ``attitude_time_constant_s``, on roll and pitch in the heading's frame), takes the measured thrust
-axis less the modelled one, and averages it over ``averaging_s``: what is left is the offset the autopilot adds, in the world frame (a
-heading change keeps it where it is, as an estimator's tilt error stays).  The controller cancels
-it as an acceleration (:meth:`AttitudeOffsetObserver.acceleration_m_s2`) next to the learned bias.
-The offset is bounded by ``limit_rad``: a larger one is no estimator error but a mocap body frame
-set up wrong, and the caller counts it (the anomaly ``attitude_offset_limit``).  A smaller
-misalignment of the mocap body frame reads as an offset too, which the observer would cancel
-although the autopilot holds its commands; the learned bias, whose input is thrust along the same
-measured axis, then learns the opposite and the two cancel.  So a mission asks for this only with ``bias_compensation`` (:mod:`flight.mission` refuses
-it alone).
+axis less the modelled one, and averages it over ``averaging_s``: what is left is the offset the
+autopilot adds, in the world frame (a heading change keeps it where it is, as an estimator's tilt
+error stays).  The controller cancels it as an acceleration
+(:meth:`AttitudeOffsetObserver.acceleration_m_s2`) next to the learned bias.  The offset is
+bounded by ``limit_rad``: a larger one is no estimator error but a mocap body frame set up wrong,
+and the caller counts it (the anomaly ``attitude_offset_limit``).  A smaller misalignment of the
+mocap body frame reads as an offset too, which the observer would cancel although the autopilot
+holds its commands; the learned bias, whose input is thrust along the same measured axis, then
+learns the opposite and the two cancel.  So a mission asks for this only with
+``bias_compensation`` (:mod:`flight.mission` refuses it alone).
 
 It has nothing to learn from an attitude that is the autopilot's own estimate (the pose source
 ``autopilot``): the autopilot holds its estimate to its command.
