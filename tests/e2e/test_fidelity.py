@@ -91,3 +91,17 @@ def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_ro
     # Assert
     recorded = RECORDED["px4"]["roll_step"]["delay_s"]
     assert statistics.median(delays) < recorded - 0.04, (delays, recorded)
+
+
+@pytest.mark.parametrize(("name", "factor", "flights"), [
+    ("go2waypoint", 1.0, 3), ("trajectory1", 1.5, 3),  # 5.3 s and 7 s flown: the mean of three
+    ("hover", 1.0, 1), ("trajectory3_helix_slow", 1.5, 1),  # 35 s and 29 s: one flight
+])
+def test_that_the_fidelity_benchmark_flies_a_short_mission_several_times_on_the_firmware(
+        tmp_path: Path, name: str, factor: float, flights: int) -> None:
+    # Fixture: the benchmark's own mission variant (its speed factor, the emulator's start)
+    from benchmarks.fidelity import firmware_flights, variant
+    path = variant(name, factor, 0, tmp_path)
+    # Test / Assert
+    assert firmware_flights(path, short_flights=3) == flights
+    assert load_mission(path).emulator.start_m == (0.0, 0.0, 0.0)

@@ -491,6 +491,8 @@ def test_that_the_attitude_stays_a_unit_quaternion(nano: VehicleProfile) -> None
         ({"physics_rate_hz": 200.0}, "physics_rate_hz"),
         ({"physics_rate_hz": math.nan}, "physics_rate_hz"),
         ({"wind_m_s": (1.0, math.inf, 0.0)}, "wind_m_s"),
+        ({"liftoff_speed_m_s": -1.0}, "liftoff_speed_m_s"),
+        ({"liftoff_speed_m_s": math.nan}, "liftoff_speed_m_s"),
     ],
 )
 def test_that_bad_construction_is_rejected(
