@@ -5,8 +5,9 @@ Cascade, run at the physics rate with the command held over each step:
 1. attitude loop: PX4's tilt-priority target ``q_t`` (the setpoint's thrust axis in
    full, only ``yaw_weight`` of its yaw), quaternion error ``q_e = conj(q) * q_t``
    (body frame), rate setpoint ``w_sp = 2 K_a sign(q_e.w) vec(q_e)`` (yaw gain divided
-   by ``yaw_weight``) plus an optional yaw-rate feed-forward, clipped per axis to the
-   maximum rates (PX4 ``MC_*RATE_MAX``);
+   by ``yaw_weight``) plus an optional yaw-rate feed-forward and an optional body-rate
+   feed-forward (ArduCopter's shaped target rate, :mod:`sim_vehicle.shaping`), clipped
+   per axis to the maximum rates (PX4 ``MC_*RATE_MAX``);
 2. rate loop: angular acceleration ``K_r (w_sp - w) - K_d dw/dt``, times the inertia,
    gives the body torque the mixer (:mod:`sim_vehicle.motors`) is asked for.
 
@@ -162,12 +163,16 @@ def rate_setpoint(
     sy: float,
     sz: float,
     yaw_rate_rad_s: float,
+    ffx: float,
+    ffy: float,
+    ffz: float,
     gains: np.ndarray,
 ) -> tuple[float, float, float]:
     """Body rate setpoint (rad/s, FLU) holding attitude ``q`` toward unit setpoint ``s``.
 
     Both quaternions are body FLU -> world ENU, ``(w, x, y, z)``.  ``yaw_rate_rad_s``
-    is a world-z rate feed-forward (0 for none).  ``gains`` is
+    is a world-z rate feed-forward, ``ff`` a body-rate feed-forward (FLU, rad/s; zeros
+    for none).  ``gains`` is
     :meth:`AttitudeGains.as_array`.  Follows PX4's ``AttitudeControl::update``: the
     thrust-axis (tilt) correction is taken in full and only a ``yaw_weight`` share of
     the yaw correction is mixed in, so a large yaw error never bends the path of
@@ -214,6 +219,9 @@ def rate_setpoint(
         wx += yaw_rate_rad_s * 2.0 * (qx * qz - qw * qy)
         wy += yaw_rate_rad_s * 2.0 * (qy * qz + qw * qx)
         wz += yaw_rate_rad_s * zz
+    wx += ffx
+    wy += ffy
+    wz += ffz
     wx = min(max(wx, -gains[9]), gains[9])
     wy = min(max(wy, -gains[10]), gains[10])
     wz = min(max(wz, -gains[11]), gains[11])

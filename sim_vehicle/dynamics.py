@@ -235,6 +235,7 @@ class Quadrotor:
         if setpoint is None:
             armed = False
             sw, sx, sy, sz, thrust_n, yaw_rate = 1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            ffx = ffy = ffz = 0.0
         else:
             armed = True
             sw, sx, sy, sz = setpoint.attitude
@@ -248,6 +249,12 @@ class Quadrotor:
             yaw_rate = 0.0 if setpoint.yaw_rate_rad_s is None else float(setpoint.yaw_rate_rad_s)
             if not math.isfinite(yaw_rate):
                 raise ValueError(f"setpoint yaw rate must be finite, got {yaw_rate}")
+            if setpoint.body_rate_rad_s is None:
+                ffx = ffy = ffz = 0.0
+            else:
+                ffx, ffy, ffz = (float(w) for w in setpoint.body_rate_rad_s)
+                if not (math.isfinite(ffx) and math.isfinite(ffy) and math.isfinite(ffz)):
+                    raise ValueError(f"setpoint body rates must be finite, got {setpoint.body_rate_rad_s}")
         last = self._last
         if last is not None and last[0] is state:
             x = last[1]  # the state came from the previous call: its kernel form is at hand
@@ -264,7 +271,7 @@ class Quadrotor:
                 raise ValueError("state has fields of the wrong length")
             x = tuple([float(c) for c in x])
         out = integrate(
-            x, self._params, self._gains, sw, sx, sy, sz, thrust_n, yaw_rate, armed, steps
+            x, self._params, self._gains, sw, sx, sy, sz, thrust_n, yaw_rate, ffx, ffy, ffz, armed, steps
         )
         result = _state_from_tuple(out)
         self._last = (result, out)

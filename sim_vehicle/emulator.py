@@ -23,11 +23,13 @@ from flight.frames import (
 )
 from flight.vehicle import VehicleProfile
 from sim_vehicle.ardupilot import ArduCopterAutopilot
+from sim_vehicle.attitude import AttitudeGains
 from sim_vehicle.autopilot import AutopilotConfig, Px4Autopilot
 from sim_vehicle.dynamics import Quadrotor
 from sim_vehicle.estimate import EstimateError, EstimateErrorConfig, FrozenEstimate
 from sim_vehicle.faults import LinkFaultConfig, LinkFaultCounts
 from sim_vehicle.mocap import MocapConfig, MocapModel
+from sim_vehicle.shaping import InputShaper
 from sim_vehicle.smoothing import SensorSmoothing
 from sim_vehicle.vehicle_faults import FaultSchedule, VehicleFaults
 from sim_vehicle.vehicle_state import AttitudeSetpoint, RigidBodyState
@@ -104,6 +106,13 @@ class EmulatorConfig:
     sensor_smoothing_s: float = 0.0
     """Time constant of the tracker the sensors and the mocap see the physics through
     (:mod:`sim_vehicle.smoothing`, ArduPilot SITL's 0.1 s; 0: the physics as it is)."""
+    input_shaping_s: float = 0.0
+    """ArduCopter's shaping of the attitude asked for, its time constant (:mod:`sim_vehicle.shaping`;
+    0: the loop holds what is asked)."""
+    input_accel_max_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The shaped target's largest angular acceleration, body x, y, z (0: no limit)."""
+    attitude_gains: AttitudeGains | None = None
+    """The attitude loop's gains (None: tuned from the vehicle profile)."""
     control_delay_s: float = 0.0
     """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
     (whole ticks): a firmware's sensing, estimation and scheduling delays."""
@@ -210,7 +219,7 @@ class VehicleSim:
         self._steps = config.steps_per_tick
         faults = config.vehicle_faults
         self.quad = Quadrotor(config.vehicle, physics_rate_hz=config.physics_rate_hz, motor_scale=faults.motor_scale,
-                              liftoff_speed_m_s=config.liftoff_speed_m_s)
+                              liftoff_speed_m_s=config.liftoff_speed_m_s, gains=config.attitude_gains)
         self.faults = FaultSchedule(faults, self.quad) if faults.scheduled else None
         self.state: RigidBodyState = self.quad.initial_state(config.start_position_m, config.start_yaw_rad)
         self._smoothing = SensorSmoothing(config.sensor_smoothing_s, self.state) if config.sensor_smoothing_s > 0.0 else None
@@ -223,6 +232,8 @@ class VehicleSim:
         self.estimate = EstimateError(config.estimate, config.seed) if config.estimate.active else None
         self.frozen_estimate = FrozenEstimate()
         self._delay_ticks = round(config.control_delay_s / self._tick_s)
+        self._shaper = (InputShaper(config.input_shaping_s, config.input_accel_max_rad_s2, self._tick_s)
+                        if config.input_shaping_s > 0.0 else None)
         self._delayed: deque[AttitudeSetpoint | None] = deque()
         self.tick_index = 0
         for t, roll, pitch in config.attitude_errors:
@@ -258,6 +269,8 @@ class VehicleSim:
             delayed = self._delayed
             delayed.append(setpoint)
             setpoint = delayed.popleft() if len(delayed) > self._delay_ticks else None
+        if self._shaper is not None:
+            setpoint = self._shaper.shape(setpoint, self.reported_attitude())
         if self._attitude_errors and setpoint is not None:
             error = self.attitude_error(self.time_s)
             if error is not None:  # the loop brings its estimate, error times truth, to the setpoint

@@ -20,11 +20,13 @@ re-measures them; the step responses are pinned in ``tests/e2e/fidelity_firmware
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from flight.vehicle import GRAVITY_M_S2, VehicleProfile
+from sim_vehicle.attitude import AttitudeGains
 from sim_vehicle.estimate import EstimateErrorConfig
 
 __all__ = ["FIRMWARE_MODELS", "FirmwareModel", "firmware_model"]
@@ -62,6 +64,13 @@ class FirmwareModel:
     sensor_smoothing_s:
         Time constant of the tracker through which the sensors (hence the estimate) and the
         firmware simulator's truth see the physics (:mod:`sim_vehicle.smoothing`; 0: none).
+    input_shaping_s, input_accel_max_rad_s2:
+        ArduCopter's shaping of the attitude asked for (:mod:`sim_vehicle.shaping`): its time
+        constant (0: none) and the largest angular acceleration of the target, body x, y, z.
+    roll_pitch_gains:
+        Roll and pitch gains of the attitude loop, ``(K_a, K_r, K_d)`` as in
+        :class:`sim_vehicle.attitude.AttitudeGains`, in place of the tuning from the attitude
+        time constant (which still tunes yaw).
     source:
         Where the numbers come from.
     """
@@ -77,6 +86,9 @@ class FirmwareModel:
     spool_time_s: float = 0.0
     liftoff_speed_m_s: float = 0.0
     sensor_smoothing_s: float = 0.0
+    input_shaping_s: float = 0.0
+    input_accel_max_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    roll_pitch_gains: tuple[float, float, float] | None = None
     source: str = ""
 
     def airframe(self, vehicle: VehicleProfile) -> VehicleProfile:
@@ -86,6 +98,15 @@ class FirmwareModel:
         if self.attitude_time_constant_s is not None:
             vehicle = dataclasses.replace(vehicle, attitude_time_constant_s=self.attitude_time_constant_s)
         return vehicle
+
+    def attitude_gains(self, airframe: VehicleProfile) -> AttitudeGains | None:
+        """The attitude loop's gains for ``airframe`` (:meth:`airframe`'s); None: tuned from the profile."""
+        if self.roll_pitch_gains is None:
+            return None
+        tuned = AttitudeGains.for_profile(airframe)
+        ka, kr, kd = self.roll_pitch_gains
+        return dataclasses.replace(tuned, attitude_p_1_s=(ka, ka, tuned.attitude_p_1_s[2]),
+                                   rate_p_1_s=(kr, kr, tuned.rate_p_1_s[2]), rate_d=(kd, kd, tuned.rate_d[2]))
 
 
 FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
@@ -129,15 +150,27 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         # ArduPilot scales thrust by the battery voltage (MOT_BAT_VOLT_MAX) before its MOT_THST_EXPO
         # curve, which SITL's motor model undoes only at full voltage.
         hover_thrust=0.369,
-        # ArduCopter shapes the attitude asked for (ATC_INPUT_TC 0.15 s) before its angle loop
-        # (ATC_ANG_RLL_P 4.5, i.e. 0.22 s): the measured 6 deg roll step rises (10-90 %) in 0.30 s,
-        # which a single loop of 0.29 s reproduces.
+        # ArduCopter shapes the attitude asked for before its angle loop and feeds the shaped
+        # target's rate forward (AC_AttitudeControl::input_quaternion, ATC_RATE_FF_ENAB 1):
+        # ATC_INPUT_TC 0.15 s, ATC_ACCEL_R_MAX = ATC_ACCEL_P_MAX 110000 and ATC_ACCEL_Y_MAX 27000
+        # cdeg/s^2, the running firmware's (PARM records of its dataflash log; sim_vehicle/shaping.py).
+        input_shaping_s=0.15,
+        input_accel_max_rad_s2=(math.radians(1100.0), math.radians(1100.0), math.radians(270.0)),
+        # Its angle loop ATC_ANG_RLL_P = ATC_ANG_PIT_P 4.5 1/s; the rate loop's 60 1/s (no D) is fitted
+        # to the measured 6 deg roll step, which rises (10-90 %) in 0.302 s with 0.3 % overshoot.
+        # ATC_RAT_RLL_P 0.135 through SITL's + frame (half the output on each of two rotors 0.175 m
+        # out, 18.9 N each, Ixx 0.023 kg m^2) would be 19-21 1/s: the step then overshoots 5.6 %,
+        # where the firmware's D on the rate error and its I add what this P-only loop lacks.
+        # With the fitted loop the step rises in 0.289 s with no overshoot, and trajectory 1 at 1.5x
+        # follows the roll asked for as 0.06 s + 0.13 s (the firmware 0.04 s + 0.10 s; the single
+        # 0.29 s loop this replaced, fitted to the step alone, 0.10 s + 0.12 s and 1.4-1.5x the
+        # firmware's errors).
+        roll_pitch_gains=(4.5, 60.0, 0.0),
+        # Yaw keeps the tuning of a 0.29 s loop times three (the missions hold the boot heading).
         attitude_time_constant_s=0.29,
         # The roll step starts (10 % of the way) 0.079 s after it is asked for (0.081 and 0.076 s in two
-        # runs); the emulator's 0.29 s loop with 10 ms more, 0.075 s (with 30 ms, 0.094 s). A shaping
-        # of the roll asked for (ATC_INPUT_TC 0.12 s ahead of a 0.15 s loop: a 0.32 s rise) was tried
-        # and tracked worse, not better: trajectory 1 at 1.5x 5.5 cm in x against 3.9 cm without it.
-        control_delay_s=0.01,
+        # runs); the shaped loop with 20 ms more, 0.080 s (with 10 ms, 0.070 s).
+        control_delay_s=0.02,
         # SITL's quad boots facing 4.7 deg west of north: the first yaw is 1.653 rad ENU.
         start_yaw_rad=1.6533,
         # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, seen to lift off at 46.02 s with the

@@ -127,7 +127,7 @@ def compile_kernels() -> None:
     params[_ARM] = params[_KYAW] = params[_FMAX] = params[_DT] = 1e-3
     params[_S0 : _S3 + 1] = 1.0
     x = (0.0,) * 6 + (1.0,) + (0.0,) * 10 + (1.0,)
-    integrate(x, params, np.ones(13), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
+    integrate(x, params, np.ones(13), 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 1)
 
 
 @njit(cache=True)
@@ -202,6 +202,9 @@ def _make_advance(fingerprint: int) -> Any:
         sz: float,
         thrust_n: float,
         yaw_rate: float,
+        ffx: float,
+        ffy: float,
+        ffz: float,
         armed: bool,
         steps: int,
     ) -> tuple[float, ...]:
@@ -234,7 +237,7 @@ def _make_advance(fingerprint: int) -> Any:
                         vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, thrust0, t0x, t0y, t0z, p
                     )
                     alx, aly, alz = d[7], d[8], d[9]
-                rx, ry, rz = rate_setpoint(qw, qx, qy, qz, sw, sx, sy, sz, yaw_rate, gains)
+                rx, ry, rz = rate_setpoint(qw, qx, qy, qz, sw, sx, sy, sz, yaw_rate, ffx, ffy, ffz, gains)
                 cx, cy, cz = torque_command(
                     wx, wy, wz, rx, ry, rz, alx, aly, alz, gains, p[_JX], p[_JY], p[_JZ]
                 )
@@ -336,6 +339,7 @@ def _make_advance(fingerprint: int) -> Any:
 
 
 integrate = _make_advance(_helper_fingerprint())
-"""``integrate(x0, params, gains, sw, sx, sy, sz, thrust_n, yaw_rate, armed, steps)``: the state tuple
-``steps`` physics steps after ``x0`` (both of :data:`STATE_SIZE`), attitude setpoint ``(sw, sx, sy, sz)``
-(unit), collective thrust ``thrust_n`` (N), yaw-rate feed-forward (rad/s); ``armed`` False: rotors off."""
+"""``integrate(x0, params, gains, sw, sx, sy, sz, thrust_n, yaw_rate, ffx, ffy, ffz, armed, steps)``: the
+state tuple ``steps`` physics steps after ``x0`` (both of :data:`STATE_SIZE`), attitude setpoint
+``(sw, sx, sy, sz)`` (unit), collective thrust ``thrust_n`` (N), yaw-rate feed-forward (rad/s, world z),
+body-rate feed-forward ``ff`` (rad/s, FLU); ``armed`` False: rotors off."""

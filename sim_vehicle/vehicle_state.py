@@ -31,11 +31,16 @@ class AttitudeSetpoint:
         Optional yaw-rate feed-forward about world +z, rad/s, added to the rate
         setpoint (PX4 ``yaw_sp_move_rate``).  The attitude's yaw is still held, so a
         caller that wants a rate-only yaw should also advance the setpoint's yaw.
+    body_rate_rad_s:
+        Optional body-rate feed-forward, body FLU, rad/s, added to the rate setpoint: the
+        rate at which the attitude asked for is itself turning (ArduCopter's shaped
+        target, :mod:`sim_vehicle.shaping`).
     """
 
     attitude: Quaternion
     thrust: float
     yaw_rate_rad_s: float | None = None
+    body_rate_rad_s: Vector3 | None = None
 
 
 @dataclass(frozen=True, slots=True)

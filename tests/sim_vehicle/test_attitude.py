@@ -172,9 +172,9 @@ def test_that_the_rate_setpoint_is_zero_on_target_and_the_same_for_q_and_minus_q
     s = quaternion_from_euler(0.35, -0.2, 1.0)
 
     # Test
-    on_target = rate_setpoint(*q, *q, 0.0, gains)
-    toward = rate_setpoint(*q, *s, 0.0, gains)
-    toward_flipped = rate_setpoint(*q, -s[0], -s[1], -s[2], -s[3], 0.0, gains)
+    on_target = rate_setpoint(*q, *q, 0.0, 0.0, 0.0, 0.0, gains)
+    toward = rate_setpoint(*q, *s, 0.0, 0.0, 0.0, 0.0, gains)
+    toward_flipped = rate_setpoint(*q, -s[0], -s[1], -s[2], -s[3], 0.0, 0.0, 0.0, 0.0, gains)
 
     # Assert: a small roll error of 0.05 rad asks for about 5 * 0.05 rad/s about body x.
     assert on_target == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
@@ -182,17 +182,24 @@ def test_that_the_rate_setpoint_is_zero_on_target_and_the_same_for_q_and_minus_q
     assert toward == pytest.approx((5.0 * 2 * math.sin(0.025), 0.0, 0.0), abs=1e-9)
 
 
-def test_that_the_yaw_rate_feed_forward_and_the_rate_limit_apply() -> None:
+def test_that_the_yaw_rate_and_body_rate_feed_forwards_and_the_rate_limit_apply() -> None:
     # Fixture
     gains = AttitudeGains(
         (5.0, 5.0, 2.0), (100.0, 100.0, 20.0), (1.0, 1.0, 0.0), (3.0, 3.0, 1.0)
     ).as_array()
     level = (1.0, 0.0, 0.0, 0.0)
+    rolled = quaternion_from_euler(0.1, 0.0, 0.0)
 
     # Test
-    feed_forward = rate_setpoint(*level, *level, 0.5, gains)
-    limited = rate_setpoint(*level, *quaternion_from_euler(math.pi / 2, 0.0, 0.0), 0.0, gains)
+    feed_forward = rate_setpoint(*level, *level, 0.5, 0.0, 0.0, 0.0, gains)
+    body = rate_setpoint(*level, *level, 0.0, 0.2, -0.3, 0.4, gains)
+    body_and_error = rate_setpoint(*level, *rolled, 0.0, 0.2, 0.0, 0.0, gains)
+    limited = rate_setpoint(*level, *quaternion_from_euler(math.pi / 2, 0.0, 0.0), 0.0, 0.0, 0.0, 0.0, gains)
+    limited_with_feed_forward = rate_setpoint(*level, *rolled, 0.0, 2.8, 0.0, 0.0, gains)
 
-    # Assert
+    # Assert: the body-rate feed-forward adds to the correction, before the rate limit
     assert feed_forward == pytest.approx((0.0, 0.0, 0.5), abs=1e-12)
+    assert body == pytest.approx((0.2, -0.3, 0.4), abs=1e-12)
+    assert body_and_error == pytest.approx((0.2 + 5.0 * 2 * math.sin(0.05), 0.0, 0.0), abs=1e-9)
     assert limited == pytest.approx((3.0, 0.0, 0.0), abs=1e-12)
+    assert limited_with_feed_forward == pytest.approx((3.0, 0.0, 0.0), abs=1e-12)
