@@ -6,9 +6,11 @@ with its firmware model, ``sim_vehicle/firmware_models.py``):
 
 * **missions**: every seed mission at its own speed and ``--faster`` times faster, with the
   autopilot's estimate as pose: Table I (average position error) and Table II (average velocity
-  error) per axis, the firmware's from one flight from a fresh start (the mean of
-  ``--short-flights``, each from a fresh start, for a mission flown for less than 15 s), the
-  emulator's the mean over ``--seeds`` seeds, and the ratio emulator / firmware of each;
+  error) per axis, the firmware's from one flight from a fresh start, the emulator's the mean over
+  ``--seeds`` seeds, and the ratio emulator / firmware of each. A mission flown for less than 15 s
+  is flown ``--short-flights`` times on the firmware, each from a fresh start (on PX4 each a
+  further 20 s of simulated time after it: SIH's noise is the same from every start), and on
+  ``--short-flights`` times as many seeds on the emulator;
 * **steps**: ``missions/identification/roll_step.yaml`` (on the autopilot's estimate) and
   ``climb_step.yaml`` (mocap in the loop: the firmware's ground truth through ``sim-mocap-bridge``,
   so that PX4's estimator wander does not blur the response): rise time and overshoot on both, and
@@ -126,11 +128,17 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir: Path, pose: str) -> dict[str, Any] | None:
-    """One flight from a fresh firmware start; None if it did not complete."""
+def _fly_firmware(firmware_dir: Path, firmware: Firmware, mission: Path, run_dir: Path, pose: str,
+                  settle_s: float = 0.0) -> dict[str, Any] | None:
+    """One flight from a fresh firmware start, ``settle_s`` of simulated time after it; None if it did not complete."""
     shutil.rmtree(run_dir, ignore_errors=True)
     running = start_firmware(firmware_dir, firmware, INSTANCES[firmware.name])
     try:
+        if settle_s > 0.0:
+            wall_s = settle_s / firmware.speed
+            print(f"{firmware.name:9s} {run_dir.name}: flying {settle_s:g} s of simulated time after the start "
+                  f"({wall_s:g} s at {firmware.speed:g}x)", flush=True)
+            time.sleep(wall_s)
         timeout = 400.0
         if pose == "estimate":
             fly(running, mission, run_dir, timeout_s=timeout, extra_args=["--pose-source", "autopilot"])
@@ -158,6 +166,11 @@ SHORT_S = 15.0
 """A mission flown for less than this (trajectory and hold) is flown several times on the firmware."""
 
 
+STAGGER_S = 20.0
+"""Simulated time between the starts of the firmware flights of a short mission and their take-offs,
+one more for each flight: five times EKF2's position-error correlation time."""
+
+
 def firmware_flights(mission: Path, short_flights: int) -> int:
     """How many fresh-start firmware flights a row's firmware figure is the mean of.
 
@@ -171,6 +184,25 @@ def firmware_flights(mission: Path, short_flights: int) -> int:
     return short_flights if flown_s < SHORT_S else 1
 
 
+def firmware_settle_times(mission: Path, short_flights: int, firmware: Firmware) -> list[float]:
+    """Simulated time from each firmware flight's fresh start to its flight, s.
+
+    PX4 SIH draws its sensor noise from an unseeded ``rand()``, so every fresh start sees the same
+    noise: three go2waypoint flights from fresh starts read 3.3 / 4.1, 3.2 / 4.1 and 3.4 / 4.1 cm
+    in x / y. Its flight ``i`` therefore waits ``i * STAGGER_S`` and meets another stretch of it
+    (four such flights: 3.6 / 2.6, 3.5 / 3.0, 3.6 / 4.7, 2.8 / 3.2 cm). ArduCopter SITL's clock
+    starts with its first client, so waiting would change nothing; its flights do not wait.
+    """
+    step = STAGGER_S if firmware.name == "px4" else 0.0
+    return [i * step for i in range(firmware_flights(mission, short_flights))]
+
+
+def emulator_seeds(mission: Path, seeds: int, short_flights: int) -> int:
+    """How many seeds a row's emulator figure is the mean of: ``short_flights`` times ``seeds`` for
+    a short mission, whose figure is as few samples of the estimate's wander as the firmware's."""
+    return seeds * firmware_flights(mission, short_flights)
+
+
 def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, factors: Sequence[float],
              short_flights: int = 3) -> list[dict[str, Any]]:
     """Table I/II of every seed mission at each speed factor, on the firmware and its flavour."""
@@ -179,18 +211,20 @@ def missions(firmware_dir: Path, firmware: Firmware, out: Path, seeds: int, fact
     emulated: dict[tuple[str, float], list[dict[str, Any] | None]] = {}
     with ThreadPoolExecutor(max_workers=2) as pool:
         for name, factor in plan:
-            paths = [variant(name, factor, seed, out / "missions") for seed in range(seeds)]
+            count = emulator_seeds(variant(name, factor, 0, out / "missions"), seeds, short_flights)
+            paths = [variant(name, factor, seed, out / "missions") for seed in range(count)]
             emulated[(name, factor)] = list(pool.map(
                 lambda p: _fly_emulator(firmware, p, out / "emulator" / firmware.name / p.stem, "estimate"), paths))
     for name, factor in plan:
         path = variant(name, factor, 0, out / "missions")
-        flights = firmware_flights(path, short_flights)
+        settle = firmware_settle_times(path, short_flights, firmware)
         real = [s for s in (_fly_firmware(firmware_dir, firmware, path,
-                                          out / "firmware" / firmware.name / f"{path.stem}-f{i}", "estimate")
-                            for i in range(flights)) if s is not None]
+                                          out / "firmware" / firmware.name / f"{path.stem}-f{i}", "estimate", wait)
+                            for i, wait in enumerate(settle)) if s is not None]
         ok = [s for s in emulated[(name, factor)] if s is not None]
         row: dict[str, Any] = {"firmware": firmware.name, "mission": name, "speed": factor,
-                               "emulator_flights": f"{len(ok)}/{seeds}", "firmware_flights": f"{len(real)}/{flights}"}
+                               "emulator_flights": f"{len(ok)}/{len(emulated[(name, factor)])}",
+                               "firmware_flights": f"{len(real)}/{len(settle)}"}
         if real and ok:
             pos_f = list(np.mean([_errors(s)[0] for s in real], axis=0))
             vel_f = list(np.mean([_errors(s)[1] for s in real], axis=0))
@@ -326,7 +360,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=5, help="emulator flights per mission (mean)")
     parser.add_argument("--faster", type=float, default=1.5, help="the second speed, as a factor of the mission's")
     parser.add_argument("--short-flights", type=int, default=3,
-                        help=f"firmware flights (mean) of a mission flown for less than {SHORT_S:g} s (others: one)")
+                        help=f"firmware flights (mean) of a mission flown for less than {SHORT_S:g} s (others: one), "
+                             "and the factor on its emulator seeds")
     parser.add_argument("--out", type=Path, default=REPO / "logs" / "fidelity")
     parser.add_argument("--record", action="store_true", help=f"write the firmware's step responses to {RECORD.relative_to(REPO)}")
     args = parser.parse_args(argv)

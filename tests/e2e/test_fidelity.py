@@ -100,8 +100,19 @@ def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_ro
 def test_that_the_fidelity_benchmark_flies_a_short_mission_several_times_on_the_firmware(
         tmp_path: Path, name: str, factor: float, flights: int) -> None:
     # Fixture: the benchmark's own mission variant (its speed factor, the emulator's start)
-    from benchmarks.fidelity import firmware_flights, variant
+    from benchmarks.fidelity import (
+        FIRMWARE,
+        STAGGER_S,
+        emulator_seeds,
+        firmware_flights,
+        firmware_settle_times,
+        variant,
+    )
     path = variant(name, factor, 0, tmp_path)
-    # Test / Assert
+    # Test / Assert: PX4's flights of a short mission take off ever later after their fresh starts
+    # (SIH's noise repeats from every start); ArduCopter's clock waits for its first client
     assert firmware_flights(path, short_flights=3) == flights
+    assert firmware_settle_times(path, 3, FIRMWARE["px4"]) == [i * STAGGER_S for i in range(flights)]
+    assert firmware_settle_times(path, 3, FIRMWARE["ardupilot"]) == [0.0] * flights
+    assert emulator_seeds(path, seeds=3, short_flights=3) == 3 * flights
     assert load_mission(path).emulator.start_m == (0.0, 0.0, 0.0)
