@@ -9,7 +9,8 @@ them out), what the firmware does beyond the airframe and changes a flight:
 * the estimate the offboard side flies on with ``--pose-source autopilot``
   (:mod:`sim_vehicle.estimate`);
 * the thrust the vehicle really needs, where it differs from what its parameters say;
-* the attitude loop's speed, where the firmware's differs from its P gain alone;
+* the attitude loop's speed, where the firmware's differs from its P gain alone, and ArduCopter's
+  shaping of the attitude asked for, with its rate feed-forward;
 * how long the estimator takes before arming is allowed, and the motors after it;
 * the heading it boots at.
 
