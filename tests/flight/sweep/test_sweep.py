@@ -247,10 +247,8 @@ def _rows_in(path: Path) -> int:
 
 
 def test_that_an_interrupted_sweep_resumes_to_the_uninterrupted_table(serial_sweep: Path, tmp_path: Path) -> None:
-    # Fixture: the serial sweep's four flights and four more (seeds 2 and 3), so that after the first
-    # row lands at least three flights' time is left for the interrupt to arrive in, however slowly
-    # this process is scheduled (with four, one CI run saw all of them finish first)
-    spec = _write(tmp_path, SPEC.replace("seeds: [0, 1]", "seeds: [0, 1, 2, 3]"))
+    # Fixture
+    spec = _write(tmp_path)
     out = tmp_path / "out"
     command = [str(FLIGHT), "sweep", str(spec), "--out", str(out), "--workers", "2"]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -266,16 +264,13 @@ def test_that_an_interrupted_sweep_resumes_to_the_uninterrupted_table(serial_swe
     resumed = subprocess.run([str(FLIGHT), "sweep", str(spec), "--resume", str(out)], capture_output=True, text=True,
                              timeout=120, check=False)
     # Assert
-    assert proc.returncode == 1, err
+    assert proc.returncode == 1
     assert "resume with: flight sweep" in err
-    assert 1 <= len(before) < 8
+    assert 1 <= len(before) < 4
     assert resumed.returncode == 0, resumed.stderr
     after = read_rows(out / "results.csv")
-    assert len(after) == 8 and len({r["key"] for r in after}) == 8, "a flight flew twice"
-    serial = _comparable(read_rows(serial_sweep / "results.csv"))
-    assert len(serial) == 4 and serial.keys() <= {r["key"] for r in after}
-    assert {k: v for k, v in _comparable(after).items() if k in serial} == serial
-    assert all(r["status"] == "completed" for r in after)
+    assert len(after) == 4 and len({r["key"] for r in after}) == 4, "a flight flew twice"
+    assert _comparable(after) == _comparable(read_rows(serial_sweep / "results.csv"))
     assert all((out / "runs" / k / "summary.json").stat().st_mtime_ns == t for k, t in stamps.items())
     assert sorted(p.name for p in (out / "runs").iterdir()) == sorted(r["key"] for r in after)
 
