@@ -89,11 +89,15 @@ def sweep_main(args: argparse.Namespace) -> int:
     def terminate(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, terminate)
+    # Ctrl-C even when started with SIGINT ignored (a background job, nohup): Python then installs
+    # no KeyboardInterrupt handler of its own.
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, terminate),
+                signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
     try:
         outcome = run_sweep(spec, out, lambda: _executor_factory(args.workers if args.ray else workers, args.ray), resume=resume, viewer=args.viewer)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     print(outcome.summary, end="")
     if outcome.interrupted:
         again = ["flight", "sweep", str(args.spec), "--resume", str(out)]

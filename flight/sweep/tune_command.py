@@ -92,7 +92,9 @@ def tune_main(args: argparse.Namespace) -> int:
     def terminate(signum: int, frame: FrameType | None) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, terminate)
+    # Ctrl-C even when started with SIGINT ignored (a background job, nohup), as `flight sweep`.
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, terminate),
+                signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
     try:
         with _executor(workers, args.ray) as executor:
             result = run_tune(spec, out, study, executor, trials=trials, progress=progress)
@@ -103,7 +105,8 @@ def tune_main(args: argparse.Namespace) -> int:
         print(f"resume with: {command} --resume", file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     trials_done = result.trials
     write_trials_csv(out / "trials.csv", spec, trials_done)
     start = next((t for t in trials_done if t.user_attrs.get("start")), None)

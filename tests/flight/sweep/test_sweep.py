@@ -250,7 +250,10 @@ def test_that_an_interrupted_sweep_resumes_to_the_uninterrupted_table(serial_swe
     # Fixture
     spec = _write(tmp_path)
     out = tmp_path / "out"
-    command = [str(FLIGHT), "sweep", str(spec), "--out", str(out), "--workers", "2"]
+    # Started with SIGINT ignored (kept through exec), as a background job or nohup starts it:
+    # Ctrl-C must still count
+    ignoring = "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); os.execv(sys.argv[1], sys.argv[1:])"
+    command = [sys.executable, "-c", ignoring, str(FLIGHT), "sweep", str(spec), "--out", str(out), "--workers", "2"]
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60.0
     while _rows_in(out / "results.csv") < 1 and proc.poll() is None and time.monotonic() < deadline:
