@@ -29,7 +29,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from flight.frames import Quaternion, Vector3, quaternion_conjugate, quaternion_multiply
+from flight.frames import (
+    Quaternion,
+    Vector3,
+    quaternion_conjugate,
+    quaternion_multiply,
+    quaternion_normalize,
+)
 from sim_vehicle.vehicle_state import AttitudeSetpoint
 
 __all__ = ["InputShaper", "sqrt_controller"]
@@ -57,6 +63,15 @@ def sqrt_controller(error: float, p: float, second_order_limit: float, dt: float
     return rate
 
 
+def _shaped_rate(error: float, rate: float, p: float, accel: float, dt: float) -> float:
+    """One axis's new target rate: ``sqrt_controller``'s, reached from ``rate`` at no more than
+    ``accel`` (0: at once) over ``dt``."""
+    want = sqrt_controller(error, p, accel, dt)
+    if accel > 0.0:
+        want = min(max(want, rate - accel * dt), rate + accel * dt)
+    return want
+
+
 def _rotation_vector(q: Quaternion) -> Vector3:
     """The rotation of unit ``q`` as axis times angle (rad), the shorter way round."""
     w, x, y, z = q
@@ -76,9 +91,7 @@ def _turned(q: Quaternion, rate: Vector3, dt: float) -> Quaternion:
     if angle < 1e-12:
         return q
     s = math.sin(0.5 * angle) / angle
-    w, x, y, z = quaternion_multiply(q, (math.cos(0.5 * angle), s * rx, s * ry, s * rz))
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    return (w / n, x / n, y / n, z / n)
+    return quaternion_normalize(quaternion_multiply(q, (math.cos(0.5 * angle), s * rx, s * ry, s * rz)))
 
 
 class InputShaper:
@@ -129,11 +142,8 @@ class InputShaper:
             self._rate = (0.0, 0.0, 0.0)
             return None
         target = attitude if self._target is None else self._target
-        asked = setpoint.attitude
-        n = math.sqrt(sum(c * c for c in asked))
-        asked = (asked[0] / n, asked[1] / n, asked[2] / n, asked[3] / n)
-        dt = self._substep_s
-        p = self._p
+        asked = quaternion_normalize(setpoint.attitude)
+        dt, p, accel = self._substep_s, self._p, self._accel
         rate = self._rate
         n_sub = self._substeps
         mid = target
@@ -142,14 +152,8 @@ class InputShaper:
             if 2 * i == n_sub:  # the middle of the tick falls between two substeps
                 mid = target
             error = _rotation_vector(quaternion_multiply(quaternion_conjugate(target), asked))
-            new = [0.0, 0.0, 0.0]
-            for axis in range(3):
-                want = sqrt_controller(error[axis], p, self._accel[axis], dt)
-                a = self._accel[axis] * dt
-                if a > 0.0:
-                    want = min(max(want, rate[axis] - a), rate[axis] + a)
-                new[axis] = want
-            rate = (new[0], new[1], new[2])
+            rate = (_shaped_rate(error[0], rate[0], p, accel[0], dt), _shaped_rate(error[1], rate[1], p, accel[1], dt),
+                    _shaped_rate(error[2], rate[2], p, accel[2], dt))
             sx += rate[0]
             sy += rate[1]
             sz += rate[2]
