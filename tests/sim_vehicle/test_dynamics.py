@@ -509,6 +509,7 @@ def test_that_bad_construction_is_rejected(
         (AttitudeSetpoint((0.0, 0.0, 0.0, 0.0), 0.5), 0.01, "normalized"),
         (AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), math.nan), 0.01, "thrust"),
         (AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), 0.5, math.inf), 0.01, "yaw rate"),
+        (AttitudeSetpoint((1.0, 0.0, 0.0, 0.0), 0.5, None, (0.0, math.nan, 0.0)), 0.01, "body rates"),
         (None, -0.01, "duration_s"),
         (None, math.inf, "duration_s"),
     ],
