@@ -270,8 +270,18 @@ class LocalPool:
         self.close()
 
 
+_GROUP_GONE_S = 5.0
+"""Longest wait for a killed worker's group to leave the process table, s."""
+
+
 def _kill_group(w: _Worker) -> None:
-    """SIGKILL the worker's process group (the worker and its emulator), then the worker itself."""
+    """SIGKILL the worker's process group (the worker and its emulator), then the worker itself,
+    and return once the group is gone.
+
+    The emulator, orphaned by its worker's death, is reaped by init, which on some machines does
+    so only every couple of seconds (1.3-1.9 s measured here); until then it is still in the
+    process table, in the worker's group and session.
+    """
     pid = w.process.pid
     if pid is None:
         return
@@ -282,3 +292,11 @@ def _kill_group(w: _Worker) -> None:
             pass
     w.process.join(timeout=5.0)
     w.conn.close()
+    deadline = time.monotonic() + _GROUP_GONE_S
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pid, 0)
+        except (ProcessLookupError, PermissionError):
+            return
+        time.sleep(0.01)
+    log.warning("worker %d's process group is still there %g s after it was killed", pid, _GROUP_GONE_S)
