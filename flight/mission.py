@@ -19,6 +19,8 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
       drag_compensation: false    # true: cancel the vehicle profile's drag at the reference speed
       attitude_offset_compensation: false  # true: with a mocap pose, learn the tilt the autopilot
                                   # holds off its commands (its attitude estimate's error) and cancel it
+      attitude_lead: false        # true: lead the autopilot's attitude loop (the vehicle profile's
+                                  # attitude_time_constant_s) so its tilt follows as a 0.05 s loop would
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
@@ -66,6 +68,7 @@ from typing import Any, Literal
 import yaml
 
 from flight.control.controllers import (
+    LEAD_RESPONSE_S,
     SEED_HARDWARE_GAINS,
     SEED_SIMULATION_GAINS,
     Gains,
@@ -111,6 +114,10 @@ class ControllerSpec:
     attitude_offset_compensation: bool = False
     """With a mocap pose: learn the tilt the autopilot holds off its commands and cancel it
     (:mod:`flight.control.attitude_offset`)."""
+    attitude_lead: bool = False
+    """Lead the autopilot's attitude loop, whose time constant is the vehicle profile's
+    (:class:`flight.control.controllers.AttitudeLead`); not on a flight with an excitation, which
+    measures the autopilot's loop from a quiet hover."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -205,6 +212,8 @@ class Mission:
         controller = self.controller
         if self.raw.get("controller") == "vehicle":
             controller = vehicle_controller(vehicle, ref)
+        else:
+            check_controller_fits(controller, vehicle, f"{self.source} with vehicle {ref}")
         return dataclasses.replace(self, vehicle=vehicle, vehicle_ref=ref, controller=controller)
 
 
@@ -314,6 +323,7 @@ def mission_from_mapping(data: Mapping[str, Any], path: Path, *, vehicle: Vehicl
         controller = vehicle_controller(vehicle, vehicle_ref)
     else:
         controller = _controller(src, top.mapping("controller"))
+        check_controller_fits(controller, vehicle, src)
     route = _route(src, top.mapping("route"), path.parent)
     filt = _filter(src, top.mapping("filter"))
     trajectory = _trajectory(src, top.mapping("trajectory"), route)
@@ -366,16 +376,31 @@ def vehicle_controller(vehicle: VehicleProfile, ref: str) -> ControllerSpec:
     """The controller tuned for ``vehicle`` (its profile's ``controller``), else the seed's hardware PD."""
     if vehicle.controller is None:
         return ControllerSpec("pd", SEED_HARDWARE_GAINS)
-    return _controller(f"vehicle profile {ref}", vehicle.controller)
+    src = f"vehicle profile {ref}"
+    spec = _controller(src, vehicle.controller)
+    check_controller_fits(spec, vehicle, src)
+    return spec
+
+
+def check_controller_fits(spec: ControllerSpec, vehicle: VehicleProfile, src: str) -> None:
+    """Refuse a controller the vehicle cannot fly as asked: an attitude lead on an attitude loop
+    already as fast as the lead would make it (``src`` names where the controller came from)."""
+    if spec.attitude_lead and vehicle.attitude_time_constant_s <= LEAD_RESPONSE_S:
+        raise ConfigError(src, "controller.attitude_lead",
+                          f"vehicle {vehicle.name}'s attitude loop ({vehicle.attitude_time_constant_s:g} s) is already "
+                          f"as fast as the lead would make it ({LEAD_RESPONSE_S:g} s)",
+                          "set attitude_lead: false, or fly a vehicle profile whose attitude_time_constant_s is the "
+                          "autopilot's")
 
 
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
     r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation", "drag_compensation",
-                                           "attitude_offset_compensation"})
+                                           "attitude_offset_compensation", "attitude_lead"})
     switches = {
         "bias_compensation": "cancel what the estimator learns the thrust model misses",
         "drag_compensation": "cancel the vehicle profile's drag_coefficient_n_s_m",
         "attitude_offset_compensation": "with a mocap pose, cancel the tilt the autopilot holds off its commands",
+        "attitude_lead": "lead the autopilot's attitude loop (the profile's attitude_time_constant_s)",
     }
     for key, what in switches.items():
         value = data.get(key, False)
@@ -385,6 +410,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
     bias = data.get("bias_compensation", False)
     drag = data.get("drag_compensation", False)
     attitude = data.get("attitude_offset_compensation", False)
+    lead = data.get("attitude_lead", False)
     if attitude and not bias:
         # A mocap body frame set a few degrees off the vehicle's reads as an attitude offset too:
         # the observer cancels it, and only the learned bias (whose input is thrust along that same
@@ -402,7 +428,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag, attitude)
+        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag, attitude, lead)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -414,7 +440,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag, attitude)  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag, attitude, lead)  # type: ignore[arg-type]
 
 
 def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:

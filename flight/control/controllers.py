@@ -18,6 +18,11 @@ without the small-angle approximation and adds integral action.
 The small-angle law is kept exact so the seed's numbers can be reproduced; the
 only additions are safety clamps (tilt, thrust), reported in the command so
 the log shows when they bit.
+
+Both controllers can lead the autopilot's attitude loop (:class:`AttitudeLead`): an autopilot
+whose angle loop is slow (PX4's P-only ``MC_ROLL_P`` 4 1/s: 0.25 s) follows a tilt command late,
+which costs the position loop its phase; the lead asks for more tilt while the command changes so
+that the tilt flown follows the one wanted as a faster loop would.
 """
 
 from __future__ import annotations
@@ -32,9 +37,11 @@ from flight.trajectory.piecewise import Setpoint
 from flight.vehicle import GRAVITY_M_S2
 
 __all__ = [
+    "LEAD_RESPONSE_S",
     "SEED_HARDWARE_GAINS",
     "SEED_SIMULATION_GAINS",
     "AttitudeCommand",
+    "AttitudeLead",
     "Controller",
     "Gains",
     "GeometricController",
@@ -70,7 +77,7 @@ class AttitudeCommand:
     saturated:
         Whether a tilt or thrust clamp changed the raw law's output.
     acceleration_m_s2:
-        The commanded acceleration ``a_c`` behind it (ENU, before clamps); the
+        The commanded acceleration ``a_c`` behind it (ENU, before any lead and clamps); the
         offboard loop dead-reckons with it through pose dropouts.
     """
 
@@ -121,10 +128,15 @@ class PDController:
         the trajectory's speed instead of lagging it by ``drag v / kp``.  A
         learned bias is a constant and cannot follow a drag that changes with
         every turn.  Zero: the seed's law exactly.
+    attitude_lead_s:
+        The autopilot's attitude time constant to lead (:class:`AttitudeLead`):
+        roll and pitch come from the led ``a_c``, the thrust from ``a_c``.
+        Zero: no lead, the seed's law exactly.
     """
 
     def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
-                 bias_compensation: bool = False, drag_1_s: Vector3 = (0.0, 0.0, 0.0)) -> None:
+                 bias_compensation: bool = False, drag_1_s: Vector3 = (0.0, 0.0, 0.0),
+                 attitude_lead_s: float = 0.0) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
@@ -133,6 +145,12 @@ class PDController:
         self.max_tilt_rad = max_tilt_rad
         self.bias_compensation = bias_compensation
         self.drag_1_s = drag_1_s
+        self.lead = AttitudeLead(attitude_lead_s) if attitude_lead_s else None
+
+    def reset(self) -> None:
+        """Forget the lead's history (a new flight)."""
+        if self.lead is not None:
+            self.lead.reset()
 
     def commanded_acceleration(self, state: EstimatedState, reference: Setpoint) -> Vector3:
         """Eq. (2): commanded acceleration ``a_c`` in the ENU world, m/s^2 (less the learned bias
@@ -152,17 +170,88 @@ class PDController:
         """One control step: eqs. (2), (3) and (7), then the safety clamps."""
         g = GRAVITY_M_S2
         acx, acy, acz = self.commanded_acceleration(state, reference)
+        tx, ty = (acx, acy) if self.lead is None else self.lead.apply(state.time_s, acx, acy)
         psi = state.yaw_rad
         s, c = math.sin(psi), math.cos(psi)
         thrust = self.mass_kg * (g + acz)
-        roll = (acx * s - acy * c) / g
-        pitch = (acx * c + acy * s) / g
+        roll = (tx * s - ty * c) / g
+        pitch = (tx * c + ty * s) / g
         lim = self.max_tilt_rad
         clamped_roll = min(max(roll, -lim), lim)
         clamped_pitch = min(max(pitch, -lim), lim)
         clamped_thrust = min(max(thrust, 0.0), self.max_thrust_n)
         saturated = clamped_roll != roll or clamped_pitch != pitch or clamped_thrust != thrust
         return AttitudeCommand(clamped_thrust, clamped_roll, clamped_pitch, reference.yaw_rad, saturated, (acx, acy, acz))
+
+
+LEAD_RESPONSE_S = 0.05
+"""Time constant the attitude lead gives the autopilot's attitude loop, s: five control ticks.
+Faster multiplies the noise of the commanded acceleration by more (``tau / alpha`` at high
+frequency) for little: on PX4 SIH 0.03 s tracked no better than 0.05 s, 0.08-0.10 s worse."""
+
+# Above this gap between two control steps (a stall, a first step after a pause) the lead starts
+# afresh rather than read a step of the command into its derivative.
+_LEAD_MAX_GAP_S = 0.1
+
+
+class AttitudeLead:
+    """Lead compensation of an autopilot's attitude loop, on the horizontal commanded acceleration.
+
+    An attitude loop of time constant ``tau`` turns a tilt command into the tilt flown as
+    ``1 / (1 + tau s)``.  The lead passes the commanded acceleration through
+    ``(1 + tau s) / (1 + alpha s)`` first, so that the tilt flown follows the command wanted as
+    ``1 / (1 + alpha s)``: a loop ``alpha`` fast.  Written as ``y = a + (tau / alpha - 1)(a - l)``
+    with ``l`` the command low-passed at ``alpha`` (exactly discretized for any step), it is the
+    command itself in a steady state and ``tau / alpha`` times a step at the step.
+
+    Parameters
+    ----------
+    loop_time_constant_s:
+        ``tau``, the autopilot's attitude time constant (the vehicle profile's).
+    response_s:
+        ``alpha``, the time constant asked of the loop; less than ``tau``.
+    """
+
+    __slots__ = ("_base", "_base_s", "_gain", "_step_low", "_step_s", "loop_time_constant_s", "response_s")
+
+    def __init__(self, loop_time_constant_s: float, response_s: float = LEAD_RESPONSE_S) -> None:
+        if not (math.isfinite(loop_time_constant_s) and 0.0 < response_s < loop_time_constant_s):
+            raise ValueError(f"the attitude lead needs 0 < response ({response_s} s) < the loop's time constant "
+                             f"({loop_time_constant_s} s)")
+        self.loop_time_constant_s = loop_time_constant_s
+        self.response_s = response_s
+        self._gain = loop_time_constant_s / response_s - 1.0
+        # The low-pass at the last step (of its last command) and, once a step followed, at the step
+        # before it: a second call in one step leads from the same history as the first.
+        self._step_low: tuple[float, float] | None = None
+        self._step_s = 0.0
+        self._base: tuple[float, float] | None = None
+        self._base_s = 0.0
+
+    def reset(self) -> None:
+        """Forget the command's history (the next step starts afresh)."""
+        self._step_low = self._base = None
+
+    def apply(self, time_s: float, ax: float, ay: float) -> tuple[float, float]:
+        """The led horizontal acceleration for the command ``(ax, ay)`` at ``time_s``, ENU, m/s^2.
+
+        A second call at the same time leads its own command from the history before that time
+        (the offboard loop asks again when a tick changes the phase).
+        """
+        if self._step_low is None or not 0.0 <= time_s - self._step_s <= _LEAD_MAX_GAP_S:
+            self._step_low, self._step_s, self._base = (ax, ay), time_s, None
+            return ax, ay
+        if time_s > self._step_s:  # a new step: the last one's low-pass is the history
+            self._base, self._base_s, self._step_s = self._step_low, self._step_s, time_s
+        base = self._base
+        if base is None:  # asked again in the first step: nothing to lead from yet
+            self._step_low = (ax, ay)
+            return ax, ay
+        k = -math.expm1(-(time_s - self._base_s) / self.response_s)
+        lx, ly = base[0] + k * (ax - base[0]), base[1] + k * (ay - base[1])
+        self._step_low = (lx, ly)
+        g = self._gain
+        return ax + g * (ax - lx), ay + g * (ay - ly)
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,12 +282,14 @@ class GeometricController:
 
     Tilt is limited by shrinking the horizontal part of ``f``, keeping the
     vertical part (altitude has priority over position, as in PX4).
-    ``bias_compensation`` and ``drag_1_s`` work as in :class:`PDController`.
+    ``bias_compensation``, ``drag_1_s`` and ``attitude_lead_s`` work as in
+    :class:`PDController` (the led ``a_c`` makes the horizontal part of ``f``,
+    from which both the attitude and the thrust come).
     """
 
     def __init__(self, gains: Gains, *, mass_kg: float, max_thrust_n: float, max_tilt_rad: float,
                  integral: IntegralGains | None = None, bias_compensation: bool = False,
-                 drag_1_s: Vector3 = (0.0, 0.0, 0.0)) -> None:
+                 drag_1_s: Vector3 = (0.0, 0.0, 0.0), attitude_lead_s: float = 0.0) -> None:
         if mass_kg <= 0 or max_thrust_n <= 0 or not 0 < max_tilt_rad < math.pi / 2:
             raise ValueError("mass, max thrust must be positive and max tilt in (0, pi/2)")
         self.gains = gains
@@ -210,11 +301,14 @@ class GeometricController:
         self.max_tilt_rad = max_tilt_rad
         self._integral = [0.0, 0.0, 0.0]
         self._last_time_s: float | None = None
+        self.lead = AttitudeLead(attitude_lead_s) if attitude_lead_s else None
 
     def reset(self) -> None:
-        """Forget the integral (a new flight)."""
+        """Forget the integral and the lead's history (a new flight)."""
         self._integral = [0.0, 0.0, 0.0]
         self._last_time_s = None
+        if self.lead is not None:
+            self.lead.reset()
 
     @property
     def integral_m_s2(self) -> Vector3:
@@ -260,7 +354,8 @@ class GeometricController:
         saturated = False
         if fz < 0.05 * m * g:
             fz, saturated = 0.05 * m * g, True  # never ask to be pulled down: keep the axis defined
-        fx, fy = m * acx, m * acy
+        tx, ty = (acx, acy) if self.lead is None else self.lead.apply(state.time_s, acx, acy)
+        fx, fy = m * tx, m * ty
         horizontal = math.hypot(fx, fy)
         max_horizontal = fz * math.tan(self.max_tilt_rad)
         if horizontal > max_horizontal:

@@ -35,3 +35,8 @@ controller:
   # accelerometer-bias and tilt estimates trade in a hover, within EKF2_ABL_LIM 0.4 m/s^2): the
   # vehicle flew the command plus that. Learned from the mocap's attitude and cancelled.
   attitude_offset_compensation: true
+  # MC_ROLL_P's 0.25 s loop follows a tilt command late: the lead asks for more tilt while the
+  # command changes, so that the tilt flown follows as a 0.05 s loop would (flight.control.controllers.
+  # AttitudeLead). On this firmware with its estimate as pose it cut the helix's and zig-zag's
+  # x / y errors by a third to a half, for roll commands 20 % livelier.
+  attitude_lead: true

@@ -98,6 +98,30 @@ def test_that_drag_compensation_halves_the_lag_of_a_draggy_airframe(fly_lockstep
 
 
 @pytest.mark.slow
+def test_that_the_attitude_lead_cuts_the_horizontal_error_behind_px4s_slow_angle_loop(fly_lockstep: FlyFn) -> None:
+    # Fixture: the slow helix on the px4_sih profile, flown on the emulator's PX4 SIH model (its
+    # 0.25 s angle loop, its estimate's wander as pose); the profile leads the loop, the copy without
+    # does not.
+    import dataclasses
+
+    from flight.files import load_vehicle
+    from flight.mission import load_mission
+
+    mission = load_mission(MISSIONS / "trajectory3_helix_slow.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    assert mission.controller.attitude_lead
+    without = dataclasses.replace(mission, controller=dataclasses.replace(mission.controller, attitude_lead=False))
+    # Test
+    on, _ = fly_lockstep(mission, autopilot="px4", pose_source="autopilot")
+    off, _ = fly_lockstep(without, autopilot="px4", pose_source="autopilot")
+    # Assert: measured 2.2 / 1.0 cm against 3.1 / 1.8 cm in x / y (on PX4 SITL 1.8-1.9 / 1.4 against
+    # 2.8 / 2.5 cm); the height is not what the lead moves
+    assert on["completed"] and off["completed"]
+    for axis in (0, 1):
+        assert on["position_error"]["average"][axis] < 0.8 * off["position_error"]["average"][axis], (on, off)
+    assert on["position_error"]["average"][2] < 1.1 * off["position_error"]["average"][2]
+
+
+@pytest.mark.slow
 def test_that_integral_action_absorbs_an_unknown_mass(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
     # Fixture: believed 0.2 kg, true 0.22 kg (the seed had no scale); PD sags ~9 cm here.
     path = write_mission({

@@ -500,6 +500,7 @@ def test_that_controller_vehicle_flies_the_profiles_tuned_controller_and_follows
     assert on_px4.controller.gains.kp == tuple(float(k) for k in px4["gains"]["kp"])
     assert on_px4.controller.bias_compensation is True
     assert on_px4.controller.attitude_offset_compensation is True and not mission.controller.attitude_offset_compensation
+    assert on_px4.controller.attitude_lead is True and not mission.controller.attitude_lead
 
 
 def test_that_attitude_offset_compensation_without_the_learned_bias_is_refused(tmp_path: Path) -> None:
@@ -512,7 +513,30 @@ def test_that_attitude_offset_compensation_without_the_learned_bias_is_refused(t
     assert "controller.attitude_offset_compensation" in said and "add bias_compensation: true" in said
 
 
-@pytest.mark.parametrize("key", ["bias_compensation", "drag_compensation", "attitude_offset_compensation"])
+def test_that_an_attitude_lead_on_a_loop_as_fast_as_the_lead_is_refused_there_and_with_another_vehicle(tmp_path: Path) -> None:
+    from flight.files import load_vehicle
+
+    # Fixture: a profile whose attitude loop is 0.05 s (nano's is 0.06 s), a mission that leads it
+    fast = tmp_path / "fast.yaml"
+    fast.write_text((Path(__file__).resolve().parents[2] / "flight" / "vehicles" / "nano.yaml").read_text(encoding="utf-8")
+                    .replace("attitude_time_constant_s: 0.06", "attitude_time_constant_s: 0.05"), encoding="utf-8")
+    route = "route:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n"
+    (tmp_path / "on_fast.yaml").write_text(f"vehicle: fast.yaml\ncontroller: {{kind: pd, attitude_lead: true}}\n{route}",
+                                           encoding="utf-8")
+    (tmp_path / "on_nano.yaml").write_text(f"controller: {{kind: pd, attitude_lead: true}}\n{route}", encoding="utf-8")
+    # Test / Assert: refused at load, naming the field, the loop and the fix
+    with pytest.raises(ConfigError) as info:
+        load_mission(tmp_path / "on_fast.yaml")
+    said = str(info.value)
+    assert "controller.attitude_lead" in said and "(0.05 s) is already as fast" in said and "attitude_lead: false" in said
+    # ... and where a mission that leads nano's 0.06 s loop is flown on the fast profile (--vehicle)
+    mission = load_mission(tmp_path / "on_nano.yaml")
+    assert mission.controller.attitude_lead
+    with pytest.raises(ConfigError, match="controller.attitude_lead"):
+        mission.with_vehicle(load_vehicle(str(fast)), str(fast))
+
+
+@pytest.mark.parametrize("key", ["bias_compensation", "drag_compensation", "attitude_offset_compensation", "attitude_lead"])
 def test_that_a_controller_switch_that_is_not_true_or_false_names_the_field_and_the_fix(tmp_path: Path, key: str) -> None:
     path = tmp_path / "m.yaml"
     path.write_text(f"controller: {{kind: pd, {key}: 'yes'}}\nroute:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n",

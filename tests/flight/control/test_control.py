@@ -13,6 +13,7 @@ from flight.control.controllers import (
     SEED_HARDWARE_GAINS,
     SEED_SIMULATION_GAINS,
     AttitudeCommand,
+    AttitudeLead,
     Gains,
     GeometricController,
     IntegralGains,
@@ -396,3 +397,95 @@ def test_that_drag_compensation_asks_for_the_drag_at_the_reference_velocity_and_
     assert plain == pytest.approx((0.0, 0.0, 0.0))
     assert compensated == pytest.approx((0.5, -2.0, 0.1))
     assert make(None).drag_1_s == (0.0, 0.0, 0.0)
+
+
+# --- the attitude lead ---------------------------------------------------------------------------
+
+
+def test_that_the_lead_passes_a_steady_command_and_multiplies_a_step_by_tau_over_alpha() -> None:
+    # Fixture: PX4's 0.25 s angle loop led to 0.05 s, at the control loop's 10 ms
+    lead = AttitudeLead(0.25, 0.05)
+    # Test
+    steady = [lead.apply(0.01 * i, 1.0, -2.0) for i in range(5)]
+    step = lead.apply(0.05, 2.0, -2.0)
+    # Assert: nothing added to a command that holds; at a step of 1 in x, the low-pass moved
+    # k = 1 - exp(-0.01 / 0.05) of the way, and the rest comes back tau / alpha - 1 = 4 times over
+    assert steady == [pytest.approx((1.0, -2.0))] * 5
+    k = 1.0 - math.exp(-0.2)
+    assert step == pytest.approx((2.0 + 4.0 * (1.0 - k), -2.0))
+
+
+def test_that_a_first_order_loop_behind_the_lead_follows_a_step_as_a_loop_alpha_fast() -> None:
+    # Fixture: the lead at 1 kHz in front of an exact first-order loop of tau = 0.25 s
+    tau, alpha, dt = 0.25, 0.05, 0.001
+    lead = AttitudeLead(tau, alpha)
+    lead.apply(0.0, 0.0, 0.0)
+    flown, times, out = 0.0, [], []
+    decay = math.exp(-dt / tau)
+    # Test: a unit step at t = 0+, held for 0.3 s
+    for i in range(1, 301):
+        command, _ = lead.apply(i * dt, 1.0, 0.0)
+        flown = command + (flown - command) * decay  # the loop, exactly, over a step of constant input
+        times.append(i * dt)
+        out.append(flown)
+    # Assert: 1 - exp(-t / alpha) (to the discretization's 2 %), not the loop's own 1 - exp(-t / tau)
+    expected = 1.0 - np.exp(-np.array(times) / alpha)
+    assert np.max(np.abs(np.array(out) - expected)) < 0.02
+    assert out[49] == pytest.approx(1.0 - math.exp(-1.0), abs=0.02)  # one alpha in: 63 %, the loop alone 18 %
+
+
+def test_that_a_second_lead_at_the_same_time_uses_the_same_history_and_a_gap_starts_afresh() -> None:
+    # Fixture
+    lead = AttitudeLead(0.25)
+    for i in range(10):
+        lead.apply(0.01 * i, 0.0, 0.0)
+    twin = AttitudeLead(0.25)
+    for i in range(10):
+        twin.apply(0.01 * i, 0.0, 0.0)
+    # Test: a command, then another at the same instant (the loop's second controller call of a tick)
+    lead.apply(0.1, 5.0, 5.0)
+    again = lead.apply(0.1, 1.0, 0.0)
+    # Assert: the second call leads its own command from the history before the tick, as the twin does
+    assert again == pytest.approx(twin.apply(0.1, 1.0, 0.0))
+    # Test / Assert: 0.2 s later (a stall) the command passes as it is, and leads from there
+    assert lead.apply(0.3, 3.0, 4.0) == (3.0, 4.0)
+    assert lead.apply(0.31, 3.0, 4.0) == pytest.approx((3.0, 4.0))
+    lead.reset()
+    assert lead.apply(0.32, -1.0, 0.0) == (-1.0, 0.0)
+
+
+@pytest.mark.parametrize(("tau", "alpha"), [(0.05, 0.05), (0.04, 0.05), (0.25, 0.0), (0.25, -0.1), (math.inf, 0.05), (math.nan, 0.05)])
+def test_that_the_lead_refuses_a_loop_no_slower_than_the_response_asked(tau: float, alpha: float) -> None:
+    with pytest.raises(ValueError, match="attitude lead"):
+        AttitudeLead(tau, alpha)
+
+
+@pytest.mark.parametrize("kind", ["pd", "geometric"])
+def test_that_the_lead_turns_roll_and_pitch_but_not_the_pd_thrust_and_is_off_by_default(kind: str) -> None:
+    # Fixture: level hover, then a position error appears (2 cm east): a step of the commanded x
+    import dataclasses
+
+    limits = {"mass_kg": MASS, "max_thrust_n": 10.0, "max_tilt_rad": 1.2}
+
+    def make(lead_s: float) -> PDController | GeometricController:
+        if kind == "pd":
+            return PDController(SEED_HARDWARE_GAINS, attitude_lead_s=lead_s, **limits)
+        return GeometricController(SEED_HARDWARE_GAINS, integral=IntegralGains(ki=(0.0, 0.0, 0.0)), attitude_lead_s=lead_s, **limits)
+
+    led, plain = make(0.25), make(0.0)
+    for c in (led, plain):
+        c.update(state(), setpoint())
+    later = dataclasses.replace(state(), time_s=0.01)
+    away = setpoint(position=(0.02, 0.0, 1.0))
+    # Test
+    led_cmd, plain_cmd = led.update(later, away), plain.update(later, away)
+    # Assert: no lead by default; with it the pitch toward the error is larger (11 * 0.02 m/s^2 asked,
+    # 1 + 4 * exp(-0.2) = 4.27 times that at the step), the commanded acceleration logged is the law's
+    assert plain.lead is None and led.lead is not None
+    assert plain_cmd.pitch_rad == pytest.approx(0.22 / G, rel=1e-3)
+    assert led_cmd.roll_rad == pytest.approx(0.0, abs=1e-12)
+    tilt = (lambda a: a) if kind == "pd" else math.tan  # eq. (7)'s small angle, or the thrust vector's exact one
+    assert tilt(led_cmd.pitch_rad) == pytest.approx((1.0 + 4.0 * math.exp(-0.2)) * tilt(plain_cmd.pitch_rad), rel=1e-6)
+    assert led_cmd.acceleration_m_s2 == pytest.approx(plain_cmd.acceleration_m_s2)
+    if kind == "pd":
+        assert led_cmd.thrust_n == plain_cmd.thrust_n
