@@ -54,7 +54,7 @@ MARGIN_S = 30.0
 # asserted before the accuracy.
 _PX4_ACCURACY = "measured on PX4 SIH at --speed 5 with the estimate as pose"
 KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    ("px4", "trajectory1"): _PX4_ACCURACY + ": 5.3-5.7 / 6.1-7.8 / 1.6-3.1, then 3.7 / 4.5 / 2.5, then 1.7-2.4 / 1.8-2.1 / 1.7-2.3 cm against the seed's 5.7 / 4.9 / 2.0 cm",
+    ("px4", "trajectory1"): _PX4_ACCURACY + ": 5.3-5.7 / 6.1-7.8 / 1.6-3.1, then 3.7 / 4.5 / 2.5, then 1.7-2.4 / 1.8-2.3 / 1.7-2.8 cm against the seed's 5.7 / 4.9 / 2.0 cm",
     ("px4", "trajectory3_helix_slow"): _PX4_ACCURACY + ": 2.0-2.6 / 2.6-3.4 / 1.4-1.6, then 1.8-2.0 / 3.1-3.2 / 1.6-1.9, then 1.8-1.9 / 1.3-1.4 / 1.4-1.6 cm against 1.4 / 2.9 / 5.3 cm",
     ("px4", "trajectory4_zigzag_quintic"): _PX4_ACCURACY + ": 2.3 / 7.0 / 2.3, then 1.9 / 3.1-3.3 / 1.9-2.1, then 2.0 / 1.3-1.5 / 1.7 cm against 1.5 / 4.4 / 5.6 cm",
 }
