@@ -265,8 +265,8 @@ def _controller(mission: Mission) -> PDController | GeometricController:
         c = v.drag_coefficient_n_s_m
         drag = (c[0] / v.mass_kg, c[1] / v.mass_kg, c[2] / v.mass_kg)
     # An identification flight (an excitation) measures the autopilot's own loop from a quiet hover:
-    # behind the lead the roll before PX4's step swung 2 deg more and moved the step's rise from
-    # 0.28 to 0.41 s, so it flies the law unled.
+    # on the emulator's PX4 model, behind the lead the roll before the step swung 2 deg more and
+    # moved the step's measured rise from 0.28 to 0.41 s, so it flies the law unled.
     lead = v.attitude_time_constant_s if spec.attitude_lead and mission.excitation is None else 0.0
     if spec.kind == "geometric":
         return GeometricController(spec.gains, integral=spec.integral, bias_compensation=spec.bias_compensation,

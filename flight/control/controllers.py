@@ -187,7 +187,9 @@ class PDController:
 LEAD_RESPONSE_S = 0.05
 """Time constant the attitude lead gives the autopilot's attitude loop, s: five control ticks.
 Faster multiplies the noise of the commanded acceleration by more (``tau / alpha`` at high
-frequency) for little: on PX4 SIH 0.03 s tracked no better than 0.05 s, 0.08-0.10 s worse."""
+frequency): on the emulator's PX4 SIH model the slow helix's x error was 1.93 / 2.03 / 2.18 /
+2.27 cm at 0.03 / 0.05 / 0.08 / 0.10 s, the roll commands' standard deviation 5.5 / 5.4 / 5.0 /
+4.7 deg (without the lead 3.1 cm and 3.7 deg)."""
 
 # Above this gap between two control steps (a stall, a first step after a pause) the lead starts
 # afresh rather than read a step of the command into its derivative.
