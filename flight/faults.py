@@ -29,6 +29,7 @@ options of the same faults (an empty section gives none).  All of them are seede
           gusts: [[10.0, 1.0, 0.2, 0, 0]]     # start, duration, fx, fy, fz (N, world ENU)
           weak_motor: [2, 0.85]               # motor index 0-3, share of its thrust
           estimate_freezes: [[12.0, 5.0]]     # start, duration: the autopilot's horizontal estimate holds still
+          estimate_resets: [[8.0, 0, 0, 0.5]] # t, dx, dy, dz: from t on its estimate moved that much (a reset)
           attitude_errors: [[0.0, 2.0, 0.0]]  # t, roll, pitch (deg, about world x and y): the autopilot's
                                               # attitude estimate tilted off the truth from t on
 """
@@ -97,6 +98,9 @@ class VehicleFaultSpec:
     gusts: tuple[tuple[float, float, float, float, float], ...] = ()
     weak_motor: tuple[int, float] | None = None
     estimate_freezes: tuple[tuple[float, float], ...] = ()
+    estimate_resets: tuple[tuple[float, float, float, float], ...] = ()
+    """``(t, dx, dy, dz)``: from ``t`` on the autopilot's estimate is moved that much more (ENU, m),
+    in one step: its estimator's reset."""
     attitude_errors: tuple[tuple[float, float, float], ...] = ()
     """``(t, roll_deg, pitch_deg)``: from ``t`` on the autopilot's attitude estimate is tilted this
     much about the world's x and y; its loop holds the setpoint on it."""
@@ -246,6 +250,8 @@ def _vehicle(src: str, data: Mapping[str, Any]) -> VehicleFaultSpec:
         weak_motor=weak,
         estimate_freezes=_rows(src, p + "estimate_freezes", data.get("estimate_freezes"), (_TIME, _DURATION),  # type: ignore[arg-type]
                                "[start, duration]", "[12.0, 5.0]"),
+        estimate_resets=_rows(src, p + "estimate_resets", data.get("estimate_resets"),  # type: ignore[arg-type]
+                              (_TIME, _ANY, _ANY, _ANY), "[t, dx, dy, dz]", "[8.0, 0.0, 0.0, 0.5]"),
         attitude_errors=_rows(src, p + "attitude_errors", data.get("attitude_errors"),  # type: ignore[arg-type]
                               (_TIME, _TILT_DEG, _TILT_DEG), "[t, roll_deg, pitch_deg]", "[0.0, 2.0, 0.0]"),
     )
@@ -276,6 +282,8 @@ def fault_options(spec: FaultSpec) -> list[str]:
                          ("--estimate-freeze", spec.vehicle.estimate_freezes)):  # fmt: skip
         for a, b in rows:
             args += [option, f"{a!r}:{b!r}"]
+    for t, dx, dy, dz in spec.vehicle.estimate_resets:
+        args.append(f"--estimate-reset={t!r}:{dx!r},{dy!r},{dz!r}")
     for t, roll, pitch in spec.vehicle.attitude_errors:
         args.append(f"--attitude-error={t!r}:{roll!r},{pitch!r}")
     for start, duration, fx, fy, fz in spec.vehicle.gusts:

@@ -191,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument("--estimate-freeze", type=_FREEZE, action="append", default=[], metavar="START:DURATION",
                         help="the autopilot's horizontal estimate (LOCAL_POSITION_NED, ODOMETRY) holds still and "
                              "reports no horizontal velocity, whatever the vehicle does (repeatable)")
+    faults.add_argument("--estimate-reset", type=_JUMP, action="append", default=[], metavar="T:DX,DY,DZ",
+                        help="from T on the autopilot's estimate (LOCAL_POSITION_NED, ODOMETRY) is moved by this much "
+                             "more (ENU, m) in one step, its velocity not: an estimator reset (repeatable; write "
+                             "--estimate-reset=T:-0.5,0,0 when a value is negative)")
     faults.add_argument("--attitude-error", type=_ATTITUDE_ERROR, action="append", default=[],
                         metavar="T:ROLL_DEG,PITCH_DEG",
                         help="from T on the autopilot's attitude estimate is tilted this much about the world's x and "
@@ -343,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             battery_pct=args.battery,
             vehicle_faults=_vehicle_faults(args),
             estimate=dataclasses.replace(model.estimate if model is not None else EstimateErrorConfig(),
-                                         freezes=tuple(args.estimate_freeze)),
+                                         freezes=tuple(args.estimate_freeze), resets=tuple(args.estimate_reset)),
             control_delay_s=model.control_delay_s if model is not None else 0.0,
             liftoff_speed_m_s=model.liftoff_speed_m_s if model is not None else 0.0,
             sensor_smoothing_s=model.sensor_smoothing_s if model is not None else 0.0,

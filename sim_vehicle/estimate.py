@@ -70,6 +70,10 @@ class EstimateErrorConfig:
     """Fault injection: ``(start_s, duration_s)`` windows in which the horizontal estimate holds
     the position it had at the start and reports zero horizontal velocity, whatever the vehicle
     does (an estimator that stopped taking its GNSS and lost its way; height keeps working)."""
+    resets: tuple[tuple[float, float, float, float], ...] = ()
+    """Fault injection: ``(t_s, dx, dy, dz)``: from ``t_s`` on the estimate's position is moved by
+    this much more (ENU, m) in one step, its velocity not (an estimator reset: EKF2 switching its
+    height source moved PX4 SITL's height 0.56 m in one sample)."""
 
     def __post_init__(self) -> None:
         for name in ("position_sd_m", "velocity_sd_m_s", "correlation_time_s"):
@@ -81,10 +85,18 @@ class EstimateErrorConfig:
         for window in self.freezes:
             if len(window) != 2 or not (math.isfinite(window[0]) and window[0] >= 0.0 and window[1] > 0.0):
                 raise ValueError(f"an estimate freeze is (start_s >= 0, duration_s > 0), got {window}")
+        for reset in self.resets:
+            if len(reset) != 4 or not all(math.isfinite(v) for v in reset) or reset[0] < 0.0:
+                raise ValueError(f"an estimate reset is (t_s >= 0, dx, dy, dz), finite, got {reset}")
 
     @property
     def active(self) -> bool:
-        return any(self.position_sd_m) or any(self.velocity_sd_m_s) or bool(self.freezes)
+        return any(self.position_sd_m) or any(self.velocity_sd_m_s) or bool(self.freezes) or bool(self.resets)
+
+    def reset_offset(self, time_s: float) -> Vector3:
+        """The sum of the resets injected up to ``time_s``, ENU m."""
+        done = [r for r in self.resets if r[0] <= time_s]
+        return (sum(r[1] for r in done), sum(r[2] for r in done), sum(r[3] for r in done))
 
     def frozen(self, time_s: float) -> bool:
         """Whether a freeze window holds at ``time_s``."""

@@ -195,6 +195,9 @@ class Telemetry:
         yaw = euler_from_quaternion(s.attitude)[2] if error.config.body_frame else 0.0
         (ex, ey, ez), (ux, uy, uz) = error.in_world(yaw)
         position, velocity = (px + ex, py + ey, pz + ez), (vx + ux, vy + uy, vz + uz)
+        if error.config.resets:
+            dx, dy, dz = error.config.reset_offset(self._sim.time_s)
+            position = (position[0] + dx, position[1] + dy, position[2] + dz)
         if error.config.freezes:
             now = self._sim.time_s
             return self._sim.frozen_estimate.apply(error.config.frozen(now), position, velocity, now)
@@ -237,6 +240,9 @@ class Telemetry:
         vx, vy, vz = enu_to_ned(velocity)
         p, q, r = s.angular_velocity_rad_s
         nan_cov = [float("nan")] + [0.0] * 20
+        error = self._sim.estimate
+        now = self._sim.time_s
+        resets = 0 if error is None else sum(1 for reset in error.config.resets if reset[0] <= now)
         return codec.pack_message(codec.mav.odometry_encode(
             int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(self._sim.reported_attitude()),
-            vx, vy, vz, p, -q, -r, nan_cov, nan_cov, 0, 8, 100))
+            vx, vy, vz, p, -q, -r, nan_cov, nan_cov, resets % 256, 8, 100))  # reset_counter: as PX4 counts them

@@ -44,6 +44,15 @@ the caller decides what a frame that moved means for the flight (the offboard
 loop lands from where the vehicle is, see :mod:`flight.offboard.control_loop`).
 ``relock_after_s`` is shorter than the offboard loop's pose timeout, so a jump
 re-locks before it would fail safe as pose lost.
+
+An autopilot's estimate is not gated (``gate_sigmas`` infinite): it is gated by
+its own filter, and its resets are deliberate.  With ``follow_resets`` a pose
+of it farther from the last fused one than the vehicle can fly in between
+(the reach above) is such a reset (EKF2 moved its height 0.56 m in one sample
+on PX4 SITL): the filter is moved onto it at once (``RESET``, the offset in
+:attr:`PoseEstimator.last_reset_offset_m`), keeping its velocity and bias.
+Fused as a measurement, the jump would read as metres per second of velocity
+(3.4 m/s there, and the controller cut the thrust to nothing).
 """
 
 from __future__ import annotations
@@ -104,6 +113,11 @@ class EstimatorConfig:
         noisy tracker never repeats itself); off for a source that may
         legitimately repeat (an autopilot's estimate published faster than it
         is computed, a noiseless simulator truth at rest).
+    follow_resets:
+        With the gate off: move the filter at once onto a pose farther from
+        the last fused one than ``max_speed_m_s`` times the time since, plus
+        ``gate_floor_m`` (an autopilot's estimator reset), keeping the velocity
+        and the bias, rather than fuse the jump as motion.
     """
 
     measurement_noise_m: float = 0.003
@@ -116,6 +130,7 @@ class EstimatorConfig:
     relock_after_s: float = 0.2
     relock_consistency_m: float = 0.03
     reject_repeats: bool = True
+    follow_resets: bool = False
 
 
 class PoseVerdict(enum.Enum):
@@ -130,6 +145,8 @@ class PoseVerdict(enum.Enum):
     """Outside the innovation gate or the physical bound; not fused."""
     RELOCKED = "relocked"
     """The end of a run of rejected poses that agreed on one offset: the filter moved onto them, then fused."""
+    RESET = "reset"
+    """An ungated source jumped farther than the vehicle flies (its own reset): the filter moved onto it, then fused."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,6 +278,7 @@ class PoseEstimator:
         self._run_offset: Vector3 | None = None
         self._run_count = 0
         self._relock_offset: Vector3 = (0.0, 0.0, 0.0)
+        self._reset_offset: Vector3 = (0.0, 0.0, 0.0)
         self._fused_m: Vector3 = (0.0, 0.0, 0.0)  # the last position fused
         self._previous_fused = False  # whether the last pose received was fused
 
@@ -287,6 +305,11 @@ class PoseEstimator:
     def last_relock_offset_m(self) -> Vector3:
         """How far the last re-lock moved the estimate, ENU m (zero before any)."""
         return self._relock_offset
+
+    @property
+    def last_reset_offset_m(self) -> Vector3:
+        """How far the source's last reset moved the estimate (``follow_resets``), ENU m (zero before any)."""
+        return self._reset_offset
 
     def update(self, capture_time_s: float, receive_time_s: float, position_m: Vector3, attitude: Quaternion,
                acceleration_m_s2: Vector3 = (0.0, 0.0, 0.0)) -> PoseVerdict:
@@ -349,6 +372,16 @@ class PoseEstimator:
                 f.px, f.py, f.pz = f.px + offset[0], f.py + offset[1], f.pz + offset[2]
                 verdict = PoseVerdict.RELOCKED
             self._run_offset = None
+        elif cfg.follow_resets:
+            reach = cfg.max_speed_m_s * dt + cfg.gate_floor_m
+            if math.hypot(position_m[0] - f.px, position_m[1] - f.py, position_m[2] - f.pz) > reach:
+                # The source's own reset: move the filter by what the prediction did not expect, so
+                # that the fusion below sees no innovation and leaves velocity and bias as they were.
+                px, py, pz, _ = f.predicted(dt, q, acceleration_m_s2)
+                offset = (position_m[0] - px, position_m[1] - py, position_m[2] - pz)
+                self._reset_offset = offset
+                f.px, f.py, f.pz = f.px + offset[0], f.py + offset[1], f.pz + offset[2]
+                verdict = PoseVerdict.RESET
         f.step(dt, q, qb, r, position_m, acceleration_m_s2)
         self._accept(capture_time_s, receive_time_s, position_m, attitude)
         return verdict

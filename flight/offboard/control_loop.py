@@ -245,6 +245,16 @@ class ControlLoop(FlightState):
             self._attitude_offset_limited = True
             self._count("attitude_offset_limit")
 
+    def _estimate_reset(self, offset_m: tuple[float, float, float]) -> None:
+        """The autopilot's estimate, the pose, reset by ``offset_m`` (ENU) and the estimator followed it.
+
+        Its estimator moved its frame on purpose (EKF2 switching its height source, a GNSS
+        jump): the flight goes on in the new frame, the floor moved with it, and the loop
+        flies the position error the reset left at its gains, not a velocity it never had.
+        """
+        self._floor_z_m += offset_m[2]
+        self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m; the estimator followed it")
+
     def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
         """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.
 

@@ -79,7 +79,8 @@ from flight.offboard.state import log
 __all__ = ["OffboardFlight"]
 
 _VERDICT_KINDS = {PoseVerdict.STALE: "stale_poses", PoseVerdict.FROZEN: "frozen_poses",
-                  PoseVerdict.OUTLIER: "outliers_rejected", PoseVerdict.RELOCKED: "relocks"}
+                  PoseVerdict.OUTLIER: "outliers_rejected", PoseVerdict.RELOCKED: "relocks",
+                  PoseVerdict.RESET: "estimate_resets"}
 
 
 class OffboardFlight(PhaseSteps):
@@ -320,9 +321,12 @@ class OffboardFlight(PhaseSteps):
         if kind is not None:
             self._now = max(self._now, now)
             self._count(kind)
-            if verdict is not PoseVerdict.RELOCKED:
+            if verdict is PoseVerdict.RESET:
+                self._estimate_reset(self._estimator.last_reset_offset_m)
+            elif verdict is not PoseVerdict.RELOCKED:
                 return  # not fused: for the loop, as if it never came
-            self._pose_jumped(now, self._estimator.last_relock_offset_m)
+            else:
+                self._pose_jumped(now, self._estimator.last_relock_offset_m)
         self._poses += 1
         if self.phase is Phase.PREFLIGHT:
             self._stats.add(now, position_m)

@@ -179,12 +179,14 @@ class FlightState:
         profile's speed (twice the fastest a trajectory may plan, so tracking
         never trips it), and a pose that exactly repeats the one before is a
         stuck tracker.  The autopilot's estimate is neither: its own filter has
-        gated its sensors, its resets are deliberate, and it may publish one
-        solution twice.
+        gated its sensors, its resets are deliberate (followed at once, not
+        read as motion), and it may publish one solution twice.
         """
+        max_speed = 2.0 * self._vehicle.limits.max_speed_m_s
         if self._from_autopilot:
-            return PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False))
-        return PoseEstimator(EstimatorConfig(max_speed_m_s=2.0 * self._vehicle.limits.max_speed_m_s))
+            return PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False, follow_resets=True,
+                                                 max_speed_m_s=max_speed))
+        return PoseEstimator(EstimatorConfig(max_speed_m_s=max_speed))
 
     def _count(self, kind: str, times: int = 1) -> None:
         """Count an anomaly; the first of each kind is an event too (the end of the flight gives the totals)."""

@@ -271,6 +271,38 @@ def test_that_a_frozen_autopilot_estimate_is_caught_within_a_second_and_failed_s
     assert 2.0 < max(math.hypot(x, y) for x, y in track) < 15.0
 
 
+@needs("--estimate-reset")
+def test_that_an_autopilot_estimate_reset_is_followed_and_the_mission_flown_on(tmp_path: Path) -> None:
+    # Fixture: a hover on the autopilot's estimate, which resets 0.5 m up at 8 s (PX4 SITL's EKF2
+    # moved its height 0.56 m in one sample; read as motion, the jump made 3.4 m/s of climb and the
+    # stack cut the thrust to nothing)
+    import numpy as np
+
+    from flight.offboard.result import SAMPLE_COLUMNS
+
+    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 6.0}
+    mission_path = tmp_path / "hover.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    # Test
+    with emulator("--estimate-reset=8:0,0,0.5") as (address, out):
+        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
+                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    # Assert: followed once, the mission flown to its end, landed and disarmed
+    assert summary["outcome"] == "COMPLETED", events(summary)
+    assert landed_and_disarmed(out), out[-6:]
+    assert summary["anomalies"]["estimate_resets"] == 1
+    reset = next(e for e in summary["events"] if e["event"].startswith("the autopilot's estimate reset by"))
+    assert re.search(r"reset by \[0\.00\d, 0\.00\d, 0\.(49|50)\d\]", reset["event"]), reset
+    # The loop flew the height error the reset left at its gain, not a climb the vehicle never made:
+    # the thrust stayed above a third of the weight through the second after it
+    samples = np.loadtxt(tmp_path / "run" / "samples.csv", delimiter=",", skiprows=1)
+    col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
+    after = samples[(samples[:, col["t_s"]] >= reset["t_s"]) & (samples[:, col["t_s"]] < reset["t_s"] + 1.0)]
+    weight = load_mission(mission_path).vehicle.mass_kg * 9.81
+    assert len(after) > 50 and after[:, col["thrust_n"]].min() > weight / 3, after[:, col["thrust_n"]].min()
+    assert abs(after[:, col["vz_m_s"]]).max() < 1.0
+
+
 def test_that_commands_pinned_at_the_limit_while_the_pose_follows_too_slowly_end_the_mission(tmp_path: Path) -> None:
     # Fixture: a leg the nano cannot fly against a 1.6 N head wind (more than its 35 deg can hold
     # at 0.2 kg): the pose answers (it is pushed back), but falls ever further behind

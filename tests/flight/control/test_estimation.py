@@ -487,6 +487,41 @@ def test_that_without_the_gate_every_newer_pose_is_fused() -> None:
     assert verdict is PoseVerdict.FUSED
 
 
+AUTOPILOT = EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False, follow_resets=True, max_speed_m_s=6.0)
+"""As the offboard loop tunes it for an autopilot's estimate as pose."""
+
+
+def test_that_an_autopilot_reset_is_followed_at_once_without_a_velocity_kick() -> None:
+    # Fixture: hovering on the autopilot's estimate, which then resets 0.56 m up (PX4 SITL's EKF2 did)
+    followed, fused = PoseEstimator(AUTOPILOT), PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False))
+    stream = hover_stream(1.0, 91)
+    for estimator in (followed, fused):
+        fly_stream(estimator, stream)
+    reset = tuple(float(v) for v in HOVER + (0.0, 0.0, 0.56))
+    # Test
+    verdicts = [e.update(1.0, 1.0, reset, LEVEL) for e in (followed, fused)]
+    after = [e.estimate(1.0) for e in (followed, fused)]
+    # Assert: followed, the estimate is at once where the source says and its velocity still that of
+    # a hover; fused as a measurement, the jump reads as metres per second of climb
+    assert verdicts == [PoseVerdict.RESET, PoseVerdict.FUSED]
+    assert math.dist(followed.last_reset_offset_m, (0.0, 0.0, 0.56)) < 0.01
+    assert math.dist(after[0].position_m, reset) < 0.002
+    assert math.hypot(*after[0].velocity_m_s) < 0.05
+    assert after[1].velocity_m_s[2] > 1.0
+    # ... and the stream goes on from there, fused as before
+    assert [followed.update(1.0 + k * DT, 1.0 + k * DT, reset, LEVEL) for k in range(1, 4)] == [PoseVerdict.FUSED] * 3
+
+
+def test_that_motion_the_vehicle_can_fly_is_no_reset() -> None:
+    # Fixture: the autopilot's estimate of a vehicle flying 5 m/s (under the 6 m/s bound), in 80 Hz steps
+    estimator = PoseEstimator(AUTOPILOT)
+    # Test
+    verdicts = [estimator.update(k / 80.0, k / 80.0, (5.0 * k / 80.0, 0.0, 1.0), LEVEL) for k in range(80)]
+    # Assert
+    assert verdicts == [PoseVerdict.FUSED] * 80
+    assert estimator.last_reset_offset_m == (0.0, 0.0, 0.0)
+
+
 def test_that_real_motion_the_model_does_not_predict_is_followed_not_refused() -> None:
     # Fixture: hover, then the vehicle is disarmed in flight: the input still says hover (zero
     # acceleration), the truth falls at g for 0.4 s
