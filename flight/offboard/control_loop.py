@@ -245,15 +245,19 @@ class ControlLoop(FlightState):
             self._attitude_offset_limited = True
             self._count("attitude_offset_limit")
 
-    def _estimate_reset(self, offset_m: tuple[float, float, float]) -> None:
-        """The autopilot's estimate, the pose, reset by ``offset_m`` (ENU) and the estimator followed it.
+    def _estimate_reset(self, now: float, offset_m: tuple[float, float, float]) -> None:
+        """The autopilot's estimate, the pose, reset by ``offset_m`` (ENU), farther than the vehicle
+        flies, and the estimator followed it at once, its velocity kept: what the flight does.
 
-        Its estimator moved its frame on purpose (EKF2 switching its height source, a GNSS
-        jump): the flight goes on in the new frame, the floor moved with it, and the loop
-        flies the position error the reset left at its gains, not a velocity it never had.
+        As for a jump of the mocap (:meth:`_pose_jumped`): whether the new frame or the old was the
+        right one, nothing on board can tell. On PX4 SITL an EKF2 height reset of 0.72 m, followed
+        and flown on, took the vehicle down to the floor by the reset while its estimate stayed in
+        the air. So the flight lands from where the vehicle is, closed loop in the new frame.
         """
         self._floor_z_m += offset_m[2]
-        self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m; the estimator followed it")
+        self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m, farther than the vehicle flies; "
+                    "the estimator followed it at once")
+        self._frame_moved(now)
 
     def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
         """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.
@@ -264,12 +268,16 @@ class ControlLoop(FlightState):
         in the new frame would move the vehicle by the jump, maybe into what the
         map says is clear; landing open loop would fly blind.  So the loop stays
         closed on the re-locked pose and lands from where the vehicle is, the
-        floor moved with the frame.  Before take-off the pose stream is checked
-        anew (PREFLIGHT) or the flight stops before arming; an arm request is
-        undone.
+        floor moved with the frame (:meth:`_frame_moved`).
         """
         self._floor_z_m += offset_m[2]
         self._event(f"pose source jumped by {format_point(offset_m)} m; the estimator re-locked on it")
+        self._frame_moved(now)
+
+    def _frame_moved(self, now: float) -> None:
+        """The pose's frame moved under the flight: before take-off the pose stream is checked anew
+        (PREFLIGHT) or the flight stops before arming; an arm request is undone; in the air, the
+        vehicle lands from where it is, closed loop on the moved pose."""
         phase = self.phase
         if phase is Phase.PREFLIGHT:
             self._stats = type(self._stats)(self._stats.window_s)
@@ -288,7 +296,7 @@ class ControlLoop(FlightState):
             self._outcome_after_landing = Outcome.POSE_JUMPED
             p = self._estimator.estimate(now).position_m
             here = dataclasses.replace(self._reference(now), position_m=(p[0], p[1], max(p[2], self._floor_z_m)))
-            self._event("landing from where the vehicle is, closed loop on the re-locked pose")
+            self._event("landing from where the vehicle is, closed loop on the moved pose")
             self._start_landing(here)
 
     def _watch_saturation(self, now: float, state: EstimatedState, reference: Setpoint, saturated: bool) -> None:

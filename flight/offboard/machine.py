@@ -322,7 +322,7 @@ class OffboardFlight(PhaseSteps):
             self._now = max(self._now, now)
             self._count(kind)
             if verdict is PoseVerdict.RESET:
-                self._estimate_reset(self._estimator.last_reset_offset_m)
+                self._estimate_reset(now, self._estimator.last_reset_offset_m)
             elif verdict is not PoseVerdict.RELOCKED:
                 return  # not fused: for the loop, as if it never came
             else:

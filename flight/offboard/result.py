@@ -62,8 +62,8 @@ class Outcome(enum.Enum):
     TAKEN_OVER = "the autopilot left the offboard mode in flight (pilot, ground station or its failsafe); it landed and disarmed"
     CANNOT_FOLLOW = ("the vehicle could not follow: its commands sat at its tilt or thrust limit while the pose "
                      "fell behind (wind, a weak motor); landed from where it was and disarmed")
-    POSE_JUMPED = ("the pose source jumped (every pose offset the same way: its frame moved); re-locked on it, "
-                   "landed from where the vehicle was and disarmed")
+    POSE_JUMPED = ("the pose source jumped (every pose offset the same way, or the autopilot's estimator reset: "
+                   "its frame moved); re-locked on it, landed from where the vehicle was and disarmed")
 
     @property
     def completed(self) -> bool:
@@ -77,7 +77,7 @@ ANOMALY_KINDS: dict[str, str] = {
     "frozen_poses": "a pose exactly repeating the one before (a stuck source) was treated as a dropout",
     "coasting_episodes": "no fresh pose for 1.5 periods: the estimate coasted on its prediction",
     "relocks": "the pose source jumped and the estimator re-locked on it",
-    "estimate_resets": "the autopilot's estimate jumped (its estimator's reset) and the estimator followed it at once",
+    "estimate_resets": "the autopilot's estimate reset farther than the vehicle flies; followed at once, then landed from there",
     "cannot_follow": "the commands sat at the vehicle's limits while the pose fell behind: the mission was ended",
     "unanswered_commands": "the pose did not answer commands held at the vehicle's limits (a frozen estimate): failsafe",
     "attitude_offset_limit": ("the attitude the autopilot holds sat at the learned offset's limit off the commands "

@@ -272,10 +272,11 @@ def test_that_a_frozen_autopilot_estimate_is_caught_within_a_second_and_failed_s
 
 
 @needs("--estimate-reset")
-def test_that_an_autopilot_estimate_reset_is_followed_and_the_mission_flown_on(tmp_path: Path) -> None:
+def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tmp_path: Path) -> None:
     # Fixture: a hover on the autopilot's estimate, which resets 0.5 m up at 8 s (PX4 SITL's EKF2
     # moved its height 0.56 m in one sample; read as motion, the jump made 3.4 m/s of climb and the
-    # stack cut the thrust to nothing)
+    # stack cut the thrust to nothing; followed and flown on, a 0.72 m one took the vehicle to the
+    # floor while its estimate stayed in the air)
     import numpy as np
 
     from flight.offboard.result import SAMPLE_COLUMNS
@@ -287,14 +288,15 @@ def test_that_an_autopilot_estimate_reset_is_followed_and_the_mission_flown_on(t
     with emulator("--estimate-reset=8:0,0,0.5") as (address, out):
         summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
                                                              run_dir=tmp_path / "run", pose_source="autopilot"))
-    # Assert: followed once, the mission flown to its end, landed and disarmed
-    assert summary["outcome"] == "COMPLETED", events(summary)
+    # Assert: followed once, then a landing from where the vehicle was: landed and disarmed
+    assert summary["outcome"] == "POSE_JUMPED", events(summary)
     assert landed_and_disarmed(out), out[-6:]
+    assert "landing from where the vehicle is, closed loop on the moved pose" in events(summary)
     assert summary["anomalies"]["estimate_resets"] == 1
     reset = next(e for e in summary["events"] if e["event"].startswith("the autopilot's estimate reset by"))
     assert re.search(r"reset by \[0\.00\d, 0\.00\d, 0\.(49|50)\d\]", reset["event"]), reset
-    # The loop flew the height error the reset left at its gain, not a climb the vehicle never made:
-    # the thrust stayed above a third of the weight through the second after it
+    # The loop read no climb the vehicle never made: the thrust stayed above a third of the weight
+    # through the second after it (fused as a measurement: 0 N, and 2.9 m/s of climb read)
     samples = np.loadtxt(tmp_path / "run" / "samples.csv", delimiter=",", skiprows=1)
     col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
     after = samples[(samples[:, col["t_s"]] >= reset["t_s"]) & (samples[:, col["t_s"]] < reset["t_s"] + 1.0)]
