@@ -249,15 +249,23 @@ class ControlLoop(FlightState):
         """The autopilot's estimate, the pose, reset by ``offset_m`` (ENU), farther than the vehicle
         flies, and the estimator followed it at once, its velocity kept: what the flight does.
 
-        As for a jump of the mocap (:meth:`_pose_jumped`): whether the new frame or the old was the
-        right one, nothing on board can tell. On PX4 SITL an EKF2 height reset of 0.72 m, followed
-        and flown on, took the vehicle down to the floor by the reset while its estimate stayed in
-        the air. So the flight lands from where the vehicle is, closed loop in the new frame.
+        In the air, as for a jump of the mocap (:meth:`_pose_jumped`): whether the new frame or the
+        old was the right one, nothing on board can tell. On PX4 SITL an EKF2 height reset of
+        0.72 m, followed and flown on, took the vehicle down to the floor by the reset while its
+        estimate stayed in the air. So the flight lands from where the vehicle is, closed loop in
+        the new frame. On the floor before take-off a reset is the estimator settling (PX4 SITL's
+        moves its height 0.6 m half a second after the stack connects): the flight starts from the
+        new frame, the floor moved with it, and a preflight watching the pose starts its window
+        again.
         """
         self._floor_z_m += offset_m[2]
         self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m, farther than the vehicle flies; "
                     "the estimator followed it at once")
-        self._frame_moved(now)
+        if self.phase in FLYING:
+            self._frame_moved(now)
+        elif self.phase is Phase.PREFLIGHT:
+            self._stats = type(self._stats)(self._stats.window_s)
+            self._event("preflight: watching the pose stream again")
 
     def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
         """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.

@@ -180,7 +180,7 @@ class FlightState:
         never trips it), and a pose that exactly repeats the one before is a
         stuck tracker.  The autopilot's estimate is neither: its own filter has
         gated its sensors, its resets are deliberate (followed at once, not
-        read as motion; the flight then lands), and it may publish one
+        read as motion; in the air the flight then lands), and it may publish one
         solution twice.
         """
         max_speed = 2.0 * self._vehicle.limits.max_speed_m_s

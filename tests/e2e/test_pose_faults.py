@@ -305,6 +305,28 @@ def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tm
     assert abs(after[:, col["vz_m_s"]]).max() < 1.0
 
 
+@needs("--estimate-reset")
+@pytest.mark.parametrize("at_s", [0.5, 2.2])  # in PREFLIGHT, and in STREAM after it (arming at 2.5 s)
+def test_that_an_autopilot_estimate_reset_on_the_floor_before_take_off_is_followed_and_the_mission_flown(
+        tmp_path: Path, at_s: float) -> None:
+    # Fixture: the estimate resets 0.6 m up before arming (PX4 SITL's EKF2 does half a second after
+    # the stack connects)
+    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 2.0}
+    mission_path = tmp_path / "hover.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    # Test
+    with emulator(f"--estimate-reset={at_s}:0,0,0.6") as (address, out):
+        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
+                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    # Assert: followed, and the mission flown from the new frame to its end
+    assert summary["outcome"] == "COMPLETED", events(summary)
+    assert landed_and_disarmed(out), out[-6:]
+    assert summary["anomalies"]["estimate_resets"] == 1
+    reset = next(e for e in summary["events"] if e["event"].startswith("the autopilot's estimate reset by"))
+    assert reset["t_s"] < next(e["t_s"] for e in summary["events"] if e["event"] == "phase ARM"), events(summary)
+    assert max(summary["position_error"]["average"]) < 0.02
+
+
 def test_that_commands_pinned_at_the_limit_while_the_pose_follows_too_slowly_end_the_mission(tmp_path: Path) -> None:
     # Fixture: a leg the nano cannot fly against a 1.6 N head wind (more than its 35 deg can hold
     # at 0.2 kg): the pose answers (it is pushed back), but falls ever further behind
