@@ -53,8 +53,8 @@ on PX4 SITL): the filter is moved onto it at once (``RESET``, the offset in
 :attr:`PoseEstimator.last_reset_offset_m`), keeping its velocity and bias.
 Fused as a measurement, the jump would read as metres per second of velocity
 (3.4 m/s there, and the controller cut the thrust to nothing).  What a reset
-means for the flight is the caller's (the offboard loop lands from where the
-vehicle is, as for a jump of the mocap).
+means for the flight is the caller's (the offboard loop, in the air, lands from
+where the vehicle is, as for a jump of the mocap).
 """
 
 from __future__ import annotations
