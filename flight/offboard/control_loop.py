@@ -21,6 +21,7 @@ from flight.offboard.preflight import (
     inside_fence,
 )
 from flight.offboard.result import (
+    AIRBORNE,
     BEFORE_ARMING,
     FLAG_COASTING,
     FLAG_FAILSAFE,
@@ -37,6 +38,9 @@ from flight.vehicle import GRAVITY_M_S2
 
 __all__ = ["ControlLoop"]
 
+_RESET_LANDS_M = 0.2
+"""An autopilot estimate reset this large or larger, in the air, ends the mission with a landing from
+where the vehicle is (smaller ones are followed and flown on)."""
 _ON_FLOOR_M = 0.03  # this close to the floor a vehicle with less thrust than weight rests on it
 _LANDED_WITHIN_M = 0.10  # a vehicle resting this close to its take-off floor, held up by it, has landed
 _LIFTOFF_LEAD_M = 0.05  # before lift-off, the reference climbs at most this far above the vehicle
@@ -256,12 +260,13 @@ class ControlLoop(FlightState):
         the new frame. On the floor before take-off a reset is the estimator settling (PX4 SITL's
         moves its height 0.6 m half a second after the stack connects): the flight starts from the
         new frame, the floor moved with it, and a preflight watching the pose starts its window
-        again.
+        again. A reset of less than ``_RESET_LANDS_M`` in the air (PX4 SITL's moved its height
+        0.1 m at touchdown) and any reset while landing are followed and the flight goes on.
         """
         self._floor_z_m += offset_m[2]
         self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m, farther than the vehicle flies; "
                     "the estimator followed it at once")
-        if self.phase in FLYING:
+        if self.phase in AIRBORNE and math.hypot(*offset_m) >= _RESET_LANDS_M:
             self._frame_moved(now)
         elif self.phase is Phase.PREFLIGHT:
             self._stats = type(self._stats)(self._stats.window_s)

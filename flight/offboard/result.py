@@ -77,7 +77,7 @@ ANOMALY_KINDS: dict[str, str] = {
     "frozen_poses": "a pose exactly repeating the one before (a stuck source) was treated as a dropout",
     "coasting_episodes": "no fresh pose for 1.5 periods: the estimate coasted on its prediction",
     "relocks": "the pose source jumped and the estimator re-locked on it",
-    "estimate_resets": "the autopilot's estimate reset farther than the vehicle flies; followed at once (in the air: landed from there)",
+    "estimate_resets": "the autopilot's estimate reset farther than the vehicle flies; followed at once (in the air, 0.2 m or more: landed from there)",
     "cannot_follow": "the commands sat at the vehicle's limits while the pose fell behind: the mission was ended",
     "unanswered_commands": "the pose did not answer commands held at the vehicle's limits (a frozen estimate): failsafe",
     "attitude_offset_limit": ("the attitude the autopilot holds sat at the learned offset's limit off the commands "

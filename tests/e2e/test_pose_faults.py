@@ -306,6 +306,22 @@ def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tm
 
 
 @needs("--estimate-reset")
+def test_that_a_small_autopilot_estimate_reset_in_the_air_is_followed_and_flown_on(tmp_path: Path) -> None:
+    # Fixture: a 0.12 m reset in the hover (PX4 SITL's moved its height 0.1 m at touchdown)
+    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 6.0}
+    mission_path = tmp_path / "hover.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    # Test
+    with emulator("--estimate-reset=8:0.12,0,0") as (address, out):
+        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
+                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    # Assert: followed (not read as motion), and the mission flown to its end
+    assert summary["outcome"] == "COMPLETED", events(summary)
+    assert landed_and_disarmed(out), out[-6:]
+    assert summary["anomalies"]["estimate_resets"] == 1
+
+
+@needs("--estimate-reset")
 @pytest.mark.parametrize("at_s", [0.5, 2.2])  # in PREFLIGHT, and in STREAM after it (arming at 2.5 s)
 def test_that_an_autopilot_estimate_reset_on_the_floor_before_take_off_is_followed_and_the_mission_flown(
         tmp_path: Path, at_s: float) -> None:
