@@ -271,6 +271,18 @@ def test_that_a_frozen_autopilot_estimate_is_caught_within_a_second_and_failed_s
     assert 2.0 < max(math.hypot(x, y) for x, y in track) < 15.0
 
 
+def hover_on_the_estimate(tmp_path: Path, reset: str, *, hold_s: float) -> tuple[dict[str, Any], list[str]]:
+    """Hover at 1 m on the autopilot's estimate (``hover.yaml``), which resets as ``--estimate-reset``
+    ``reset`` says; returns (summary, the emulator's output)."""
+    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": hold_s}
+    mission_path = tmp_path / "hover.yaml"
+    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
+    with emulator(f"--estimate-reset={reset}") as (address, out):
+        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
+                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    return summary, out
+
+
 @needs("--estimate-reset")
 def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tmp_path: Path) -> None:
     # Fixture: a hover on the autopilot's estimate, which resets 0.5 m up at 8 s (PX4 SITL's EKF2
@@ -281,13 +293,8 @@ def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tm
 
     from flight.offboard.result import SAMPLE_COLUMNS
 
-    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 6.0}
-    mission_path = tmp_path / "hover.yaml"
-    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
     # Test
-    with emulator("--estimate-reset=8:0,0,0.5") as (address, out):
-        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
-                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    summary, out = hover_on_the_estimate(tmp_path, "8:0,0,0.5", hold_s=6.0)
     # Assert: followed once, then a landing from where the vehicle was: landed and disarmed
     assert summary["outcome"] == "POSE_JUMPED", events(summary)
     assert landed_and_disarmed(out), out[-6:]
@@ -300,7 +307,7 @@ def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tm
     samples = np.loadtxt(tmp_path / "run" / "samples.csv", delimiter=",", skiprows=1)
     col = {name: i for i, name in enumerate(SAMPLE_COLUMNS)}
     after = samples[(samples[:, col["t_s"]] >= reset["t_s"]) & (samples[:, col["t_s"]] < reset["t_s"] + 1.0)]
-    weight = load_mission(mission_path).vehicle.mass_kg * 9.81
+    weight = load_mission(tmp_path / "hover.yaml").vehicle.mass_kg * 9.81
     assert len(after) > 50 and after[:, col["thrust_n"]].min() > weight / 3, after[:, col["thrust_n"]].min()
     assert abs(after[:, col["vz_m_s"]]).max() < 1.0
 
@@ -308,13 +315,8 @@ def test_that_an_autopilot_estimate_reset_is_followed_at_once_and_landed_from(tm
 @needs("--estimate-reset")
 def test_that_a_small_autopilot_estimate_reset_in_the_air_is_followed_and_flown_on(tmp_path: Path) -> None:
     # Fixture: a 0.12 m reset in the hover (PX4 SITL's moved its height 0.1 m at touchdown)
-    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 6.0}
-    mission_path = tmp_path / "hover.yaml"
-    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
     # Test
-    with emulator("--estimate-reset=8:0.12,0,0") as (address, out):
-        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
-                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    summary, out = hover_on_the_estimate(tmp_path, "8:0.12,0,0", hold_s=6.0)
     # Assert: followed (not read as motion), and the mission flown to its end
     assert summary["outcome"] == "COMPLETED", events(summary)
     assert landed_and_disarmed(out), out[-6:]
@@ -327,13 +329,8 @@ def test_that_an_autopilot_estimate_reset_on_the_floor_before_take_off_is_follow
         tmp_path: Path, at_s: float) -> None:
     # Fixture: the estimate resets 0.6 m up before arming (PX4 SITL's EKF2 does half a second after
     # the stack connects)
-    route = {"route": {"waypoints": [[0, 0, 1.0], [0, 0, 1.0]]}, "trajectory": {"segment_time_s": 3.0}, "hold_s": 2.0}
-    mission_path = tmp_path / "hover.yaml"
-    mission_path.write_text(yaml.safe_dump(route), encoding="utf-8")
     # Test
-    with emulator(f"--estimate-reset={at_s}:0,0,0.6") as (address, out):
-        summary = fly(load_mission(mission_path), RunOptions(connect=address, lockstep=True, speed=None,
-                                                             run_dir=tmp_path / "run", pose_source="autopilot"))
+    summary, out = hover_on_the_estimate(tmp_path, f"{at_s}:0,0,0.6", hold_s=2.0)
     # Assert: followed, and the mission flown from the new frame to its end
     assert summary["outcome"] == "COMPLETED", events(summary)
     assert landed_and_disarmed(out), out[-6:]
