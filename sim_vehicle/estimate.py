@@ -93,9 +93,13 @@ class EstimateErrorConfig:
     def active(self) -> bool:
         return any(self.position_sd_m) or any(self.velocity_sd_m_s) or bool(self.freezes) or bool(self.resets)
 
+    def resets_done(self, time_s: float) -> tuple[tuple[float, float, float, float], ...]:
+        """The resets injected up to ``time_s``."""
+        return tuple(r for r in self.resets if r[0] <= time_s)
+
     def reset_offset(self, time_s: float) -> Vector3:
         """The sum of the resets injected up to ``time_s``, ENU m."""
-        done = [r for r in self.resets if r[0] <= time_s]
+        done = self.resets_done(time_s)
         return (sum(r[1] for r in done), sum(r[2] for r in done), sum(r[3] for r in done))
 
     def frozen(self, time_s: float) -> bool:

@@ -241,8 +241,7 @@ class Telemetry:
         p, q, r = s.angular_velocity_rad_s
         nan_cov = [float("nan")] + [0.0] * 20
         error = self._sim.estimate
-        now = self._sim.time_s
-        resets = 0 if error is None else sum(1 for reset in error.config.resets if reset[0] <= now)
+        resets = 0 if error is None else len(error.config.resets_done(self._sim.time_s))
         return codec.pack_message(codec.mav.odometry_encode(
             int(t * 1e6), 1, 1, x, y, z, quaternion_enu_flu_to_ned_frd(self._sim.reported_attitude()),
             vx, vy, vz, p, -q, -r, nan_cov, nan_cov, resets % 256, 8, 100))  # reset_counter: as PX4 counts them

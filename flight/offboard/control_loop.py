@@ -266,11 +266,8 @@ class ControlLoop(FlightState):
         self._floor_z_m += offset_m[2]
         self._event(f"the autopilot's estimate reset by {format_point(offset_m)} m, farther than the vehicle flies; "
                     "the estimator followed it at once")
-        if self.phase in AIRBORNE and math.hypot(*offset_m) >= _RESET_LANDS_M:
+        if self.phase is Phase.PREFLIGHT or (self.phase in AIRBORNE and math.hypot(*offset_m) >= _RESET_LANDS_M):
             self._frame_moved(now)
-        elif self.phase is Phase.PREFLIGHT:
-            self._stats = type(self._stats)(self._stats.window_s)
-            self._event("preflight: watching the pose stream again")
 
     def _pose_jumped(self, now: float, offset_m: tuple[float, float, float]) -> None:
         """The estimator re-locked on a pose source that jumped by ``offset_m`` (ENU): what the flight does.
