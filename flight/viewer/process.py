@@ -18,6 +18,7 @@ import time
 import urllib.parse
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import IO
 
 from flight.errors import ConfigError
 
@@ -63,8 +64,12 @@ class ViewerProcess:
         self.port = port
 
     @classmethod
-    def start(cls, *, extra_args: Sequence[str] = (), ready_timeout_s: float = 15.0) -> ViewerProcess:
-        """Start the viewer on a free loopback port and wait until it accepts connections.
+    def start(cls, *, extra_args: Sequence[str] = (), ready_timeout_s: float = 15.0,
+              alive_s: float = 1.0) -> ViewerProcess:
+        """Start the viewer on a free loopback port and wait until it accepts connections and is
+        still running ``alive_s`` later (a headless viewer on a machine with OpenGL's software
+        rasterizer and no Vulkan driver listens, then panics at its first frame: "Failed to get
+        render context").
 
         Raises
         ------
@@ -84,15 +89,18 @@ class ViewerProcess:
                                        stdout=subprocess.DEVNULL, stderr=viewer_log, start_new_session=True)
             viewer = cls(process, port)
             deadline = time.monotonic() + ready_timeout_s
+            listening_since: float | None = None
             while time.monotonic() < deadline:
                 if process.poll() is not None:
-                    viewer_log.seek(0)
-                    lines = viewer_log.read().decode(errors="replace").strip().splitlines()
-                    raise ConfigError("--viewer", "", f"the viewer exited at start ({lines[-1] if lines else process.returncode})",
-                                      "run it by hand to see why, or use --rerun-save FILE.rrd")
+                    raise _exited_at_start(process, viewer_log)
+                if listening_since is not None:
+                    if time.monotonic() - listening_since >= alive_s:
+                        break
+                    time.sleep(0.05)
+                    continue
                 try:
                     with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                        break
+                        listening_since = time.monotonic()
                 except OSError:
                     time.sleep(0.05)
             else:
@@ -121,6 +129,19 @@ class ViewerProcess:
             except subprocess.TimeoutExpired:
                 self._process.kill()
                 self._process.wait()
+
+
+def _exited_at_start(process: subprocess.Popen[bytes], viewer_log: IO[bytes]) -> ConfigError:
+    """The error for a viewer that exited while starting: its panic or last log line, and the fix."""
+    viewer_log.seek(0)
+    lines = viewer_log.read().decode(errors="replace").strip().splitlines()
+    panic = next((line.strip() for line in lines if "panicked at" in line), None)
+    why = panic or (lines[-1].strip() if lines else f"exit status {process.returncode}")
+    fix = "run it by hand to see why, or use --rerun-save FILE.rrd"
+    if "render context" in why:
+        fix = ("it found no graphics adapter it can render with: install a Vulkan driver (Debian, Ubuntu: "
+               "mesa-vulkan-drivers), or use --rerun-save FILE.rrd and open it on another machine")
+    return ConfigError("--viewer", "", f"the viewer exited at start ({why})", fix)
 
 
 def _free_loopback_port() -> int:

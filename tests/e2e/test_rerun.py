@@ -9,11 +9,13 @@ blueprint store, read back here as the viewer reads it).
 One test streams a flight into a real viewer (``rerun --headless``, the binary
 of the installed rerun-sdk) and asks it, through its control API, what it
 shows; it is skipped where the viewer cannot start (no graphics adapter: it
-needs a GPU or a software Vulkan such as Mesa's lavapipe).
+needs a GPU or a software Vulkan such as Mesa's lavapipe), except under
+``CI=true``, where that fails (``.ci/run`` installs lavapipe where it is missing).
 """
 
 from __future__ import annotations
 
+import os
 import time
 import uuid
 from collections.abc import Callable
@@ -238,6 +240,8 @@ def test_that_a_live_viewer_opens_on_the_layout_and_follows_the_newest_tick(
     try:
         viewer = ViewerProcess.start(extra_args=["--headless", "--hide-welcome-screen"])
     except ConfigError as exc:
+        if os.environ.get("CI", "") == "true":
+            pytest.fail(f"the viewer test cannot run in CI: {exc}", pytrace=False)
         pytest.skip(f"no viewer here: {exc}")
     try:
         # Test
