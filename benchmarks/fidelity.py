@@ -31,6 +31,7 @@ import json
 import math
 import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import time
@@ -46,7 +47,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from flight.flightplan import make_flight_plan
-from flight.identification import StepResponse, step_of_samples
+from flight.identification import delay_and_lag_of_samples, step_of_samples
 from flight.mission import load_mission
 from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runlog import read_samples
@@ -266,17 +267,22 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def measure_step(run_dir: Path, mission: Path) -> tuple[StepResponse, np.ndarray]:
-    """The step of ``mission``'s excitation in ``run_dir``, and the rows ``(t, asked, response)`` around it."""
+def measure_step(run_dir: Path, mission: Path) -> tuple[dict[str, float], np.ndarray]:
+    """The step of ``mission``'s excitation in ``run_dir`` (:class:`flight.identification.StepResponse`'s
+    figures, and for a roll step the whole response's delay and lag, :class:`flight.identification.LoopFit`),
+    and the rows ``(t, asked, response)`` around it."""
     spec = load_mission(mission).excitation
     assert spec is not None
     samples = read_samples(run_dir / "samples.csv")
     response = step_of_samples(samples, SAMPLE_COLUMNS, spec.kind, spec.start_s, spec.amplitude, spec.duration_s)
+    figures = response.as_dict()
+    if spec.kind == "roll_step":
+        figures |= delay_and_lag_of_samples(samples, SAMPLE_COLUMNS, spec.start_s, spec.end_s).as_dict()
     col = {n: i for i, n in enumerate(SAMPLE_COLUMNS)}
     t = samples[:, col["mission_t_s"]]
     near = (t >= spec.start_s - 0.5) & (t <= spec.end_s + 1.0)
     asked, got = ("roll_cmd_rad", "roll_rad") if spec.kind == "roll_step" else ("z_des_m", "z_m")
-    return response, np.column_stack([t[near] - spec.start_s, samples[near, col[asked]], samples[near, col[got]]])
+    return figures, np.column_stack([t[near] - spec.start_s, samples[near, col[asked]], samples[near, col[got]]])
 
 
 def steps(firmware_dir: Path, firmware: Firmware, out: Path) -> dict[str, Any]:
@@ -300,11 +306,15 @@ def steps(firmware_dir: Path, firmware: Firmware, out: Path) -> dict[str, Any]:
             print(f"{firmware.name:9s} {name}: cannot measure ({exc})", flush=True)
             continue
         traces[name] = {"firmware": real_trace, "emulator": emu_trace}
-        result[name] = {"firmware": real.as_dict(), "emulator": emu.as_dict()}
-        print(f"{firmware.name:9s} {name:11s} rise time s: firmware {real.rise_time_s:.3f} emulator {emu.rise_time_s:.3f} "
-              f"(x{emu.rise_time_s / max(real.rise_time_s, 1e-9):.2f}); overshoot %: firmware {100 * real.overshoot:.1f} "
-              f"emulator {100 * emu.overshoot:.1f}; delay s: firmware {real.delay_s:.3f} emulator {emu.delay_s:.3f}",
-              flush=True)
+        result[name] = {"firmware": real, "emulator": emu}
+        line = (f"{firmware.name:9s} {name:11s} rise time s: firmware {real['rise_time_s']:.3f} emulator "
+                f"{emu['rise_time_s']:.3f} (x{emu['rise_time_s'] / max(real['rise_time_s'], 1e-9):.2f}); overshoot %: "
+                f"firmware {100 * real['overshoot']:.1f} emulator {100 * emu['overshoot']:.1f}; delay s: firmware "
+                f"{real['delay_s']:.3f} emulator {emu['delay_s']:.3f}")
+        if "response_delay_s" in real:
+            line += (f"; whole response, delay + lag s: firmware {real['response_delay_s']:.3f} + "
+                     f"{real['response_lag_s']:.3f}, emulator {emu['response_delay_s']:.3f} + {emu['response_lag_s']:.3f}")
+        print(line, flush=True)
     _plot_steps(firmware, traces, out / f"steps_{firmware.name}.png")
     return result
 
@@ -337,6 +347,10 @@ def _plot_steps(firmware: Firmware, traces: dict[str, dict[str, np.ndarray]], pa
     print(f"plot: {path}", flush=True)
 
 
+RECORDED_FIGURES = ("rise_time_s", "overshoot", "delay_s", "response_delay_s", "response_lag_s")
+"""What :func:`_record` keeps of each firmware step (the whole response's fit only for the roll)."""
+
+
 def _record(measured: dict[str, Any], keep: int = 5) -> None:
     """Add this run's firmware step responses to :data:`RECORD`: each figure there is the mean of
     its last ``keep`` runs (a PX4 roll step's rise varied 0.25-0.31 s from run to run)."""
@@ -344,9 +358,11 @@ def _record(measured: dict[str, Any], keep: int = 5) -> None:
     for firmware, by_step in measured.items():
         for step, values in by_step.items():
             entry = recorded.setdefault(firmware, {}).get(step, {})
-            runs = [*entry.get("runs", []), {k: round(values["firmware"][k], 4) for k in ("rise_time_s", "overshoot", "delay_s")}]
+            keys = [k for k in RECORDED_FIGURES if k in values["firmware"]]
+            runs = [*entry.get("runs", []), {k: round(values["firmware"][k], 4) for k in keys}]
             runs = runs[-keep:]
-            mean = {k: round(sum(r[k] for r in runs) / len(runs), 4) for k in runs[0]}
+            mean = {k: round(statistics.mean(r[k] for r in runs if k in r), 4) for k in RECORDED_FIGURES
+                    if any(k in r for r in runs)}
             recorded[firmware][step] = {**mean, "runs": runs}
     recorded["command"] = "python -m benchmarks.fidelity --only steps --record"
     RECORD.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n", encoding="utf-8")

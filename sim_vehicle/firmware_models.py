@@ -132,9 +132,12 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         # say less: through trajectory 1 (x1 and x1.5) the firmware's ATTITUDE follows the roll asked
         # for as a 0.10 s delay and a 0.11-0.12 s lag, the emulator's with 50 ms as 0.18 s and 0.11 s,
         # with 30 ms 0.14-0.15 s and 0.12-0.14 s; and with 50 ms trajectory 1 at 1.5x tracked 1.4-1.5x
-        # worse than on the firmware (11.4 / 11.8 / 9.5 cm against 8.2 / 7.6 / 6.4). 30 ms keeps the
-        # step's delay within the pinned 40 ms (tests/e2e/test_fidelity.py) and every seed mission at
-        # both speeds within 1.5x; 20 ms would leave the step's pin.
+        # worse than on the firmware (11.4 / 11.8 / 9.5 cm against 8.2 / 7.6 / 6.4). 30 ms keeps every
+        # seed mission at both speeds within 1.5x. The whole step's response, fitted as a delay and
+        # a lag (flight.identification.delay_and_lag, pinned in tests/e2e/test_fidelity.py): the
+        # firmware 0.106-0.108 s + 0.148-0.150 s in three runs, the emulator with 30 ms 0.116 s +
+        # 0.150-0.155 s on every seed (the step's 10 % delay, 0.08-0.20 s on the firmware and
+        # 0.00-0.22 s over eight seeds here, moves with the roll held just before the step).
         control_delay_s=0.03,
         # SIH starts facing north: ATTITUDE_QUATERNION's first yaw is 1.571 rad ENU.
         start_yaw_rad=1.5708,
@@ -169,9 +172,12 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         roll_pitch_gains=(4.5, 60.0, 0.0),
         # Yaw keeps the tuning of a 0.29 s loop times three (the missions hold the boot heading).
         attitude_time_constant_s=0.29,
-        # The roll step starts (10 % of the way) 0.079 s after it is asked for (0.081 and 0.076 s in two
-        # runs); the shaped loop with 20 ms more, 0.080 s (with 10 ms, 0.070 s).
-        control_delay_s=0.02,
+        # No delay beyond the emulator's own tick. The whole roll step, fitted as a delay and a lag
+        # (flight.identification.delay_and_lag): the firmware 0.038-0.042 s + 0.142-0.144 s in three
+        # runs; the shaped loop with no delay 0.041 s, with 20 ms (the step's 10 % point, 0.055-0.081 s
+        # in five runs, had asked for it) 0.060 s + 0.136 s. Trajectory 1 at 1.5x had said the same:
+        # the firmware's roll follows the roll asked for 20 ms earlier than the emulator's did.
+        control_delay_s=0.0,
         # SITL's quad boots facing 4.7 deg west of north: the first yaw is 1.653 rad ENU.
         start_yaw_rad=1.6533,
         # Armed at 43.28 s, "vehicle reports armed" at 44.07 s, seen to lift off at 46.02 s with the

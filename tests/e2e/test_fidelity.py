@@ -20,7 +20,7 @@ from typing import Any
 import pytest
 
 from flight.files import load_vehicle
-from flight.identification import step_of_samples
+from flight.identification import delay_and_lag_of_samples, step_of_samples
 from flight.mission import load_mission
 from flight.offboard.result import SAMPLE_COLUMNS
 from flight.runlog import read_samples
@@ -54,43 +54,49 @@ def test_that_the_emulator_flavour_answers_a_step_as_the_firmware_did(
     assert abs(response.overshoot - recorded["overshoot"]) <= max(0.2 * recorded["overshoot"], 0.02), measured
 
 
-def _px4_roll_delays(fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], *emulator_args: str) -> list[float]:
-    """The PX4 flavour's delay (step to 10 %) of the roll step on seeds 0-4, on its estimate.
+def _roll_responses(fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], firmware: str,
+                    *emulator_args: str) -> tuple[float, float]:
+    """The median delay and lag (:func:`flight.identification.delay_and_lag`) of the flavour's
+    roll step, flown on its estimate, on seeds 0-2.
 
-    One flight's delay is the time its roll crosses a threshold 0.6 deg above where it stood:
-    the wandering estimate has the controller rolling a little either way at the step, which
-    moved one seed's delay from 0.15 to 0.22 s with nothing changed but the take-off before it.
-    Five seeds' median stands still where one flight does not."""
-    base = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    The whole response, not the step's 10 %: before the step the controller rolls a little either
+    way on the wandering estimate, which moved one emulated flight's 10 % delay over 0.00-0.22 s
+    across eight seeds (and PX4's own over 0.08-0.20 s across three runs), where the fit moved 4 ms."""
+    vehicle = VEHICLES[firmware]
+    base = load_mission(IDENTIFICATION / "roll_step.yaml").with_vehicle(load_vehicle(vehicle), vehicle)
     spec = base.excitation
     assert spec is not None
-    delays = []
-    for seed in range(5):
+    fits = []
+    for seed in range(3):
         mission = dataclasses.replace(base, emulator=dataclasses.replace(base.emulator, seed=seed))
-        summary, run_dir = fly_lockstep(mission, autopilot="px4", pose_source="autopilot", emulator_args=emulator_args)
+        summary, run_dir = fly_lockstep(mission, autopilot=firmware, pose_source="autopilot",
+                                        emulator_args=emulator_args)
         assert summary["completed"], summary["events"][-10:]
-        delays.append(step_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.kind, spec.start_s,
-                                      spec.amplitude, spec.duration_s).delay_s)
-    return delays
+        fits.append(delay_and_lag_of_samples(read_samples(run_dir / "samples.csv"), SAMPLE_COLUMNS, spec.start_s,
+                                             spec.end_s))
+    return statistics.median(f.delay_s for f in fits), statistics.median(f.lag_s for f in fits)
 
 
-def test_that_the_px4_flavour_delays_a_roll_step_as_the_firmware_did(
-        fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
-    # Fixture / Test: PX4's delay between a setpoint and its attitude loop, modelled (30 ms more than
-    # the emulator's own: the step's 50 ms, less what smooth commands showed, firmware_models.py)
-    delays = _px4_roll_delays(fly_lockstep)
-    # Assert
-    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
-    assert abs(statistics.median(delays) - recorded) < 0.04, (delays, recorded)
+@pytest.mark.parametrize("firmware", ["px4", "ardupilot"])
+def test_that_the_flavour_delays_and_lags_a_roll_step_as_the_firmware_did(
+        fly_lockstep: Callable[..., tuple[dict[str, Any], Path]], firmware: str) -> None:
+    # Fixture / Test: the firmware's delay between a setpoint and its attitude loop, modelled
+    # (sim_vehicle/firmware_models.py control_delay_s)
+    delay, lag = _roll_responses(fly_lockstep, firmware)
+    # Assert: within 15 ms (a tick and a half) and 15 %
+    recorded = RECORDED[firmware]["roll_step"]
+    measured = f"emulator {delay:.3f} + {lag:.3f} s, firmware {recorded['response_delay_s']:.3f} + " \
+               f"{recorded['response_lag_s']:.3f} s"
+    assert abs(delay - recorded["response_delay_s"]) < 0.015, measured
+    assert lag == pytest.approx(recorded["response_lag_s"], rel=0.15), measured
 
 
 def test_that_without_its_firmware_model_the_px4_flavour_misses_the_firmwares_roll_step(
         fly_lockstep: Callable[..., tuple[dict[str, Any], Path]]) -> None:
-    # Fixture / Test: the roll step with --firmware-model off: the airframe alone answers 50 ms early
-    delays = _px4_roll_delays(fly_lockstep, "--firmware-model", "off")
+    # Fixture / Test: the roll step with --firmware-model off: the airframe alone answers early
+    delay, _ = _roll_responses(fly_lockstep, "px4", "--firmware-model", "off")
     # Assert
-    recorded = RECORDED["px4"]["roll_step"]["delay_s"]
-    assert statistics.median(delays) < recorded - 0.04, (delays, recorded)
+    assert delay < RECORDED["px4"]["roll_step"]["response_delay_s"] - 0.015, delay
 
 
 @pytest.mark.parametrize(("name", "factor", "flights"), [
