@@ -349,6 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             estimate=dataclasses.replace(model.estimate if model is not None else EstimateErrorConfig(),
                                          freezes=tuple(args.estimate_freeze), resets=tuple(args.estimate_reset)),
             control_delay_s=model.control_delay_s if model is not None else 0.0,
+            thrust_delayed=model.thrust_delayed if model is not None else True,
             liftoff_speed_m_s=model.liftoff_speed_m_s if model is not None else 0.0,
             sensor_smoothing_s=model.sensor_smoothing_s if model is not None else 0.0,
             input_shaping_s=model.input_shaping_s if model is not None else 0.0,

@@ -116,6 +116,9 @@ class EmulatorConfig:
     control_delay_s: float = 0.0
     """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
     (whole ticks): a firmware's sensing, estimation and scheduling delays."""
+    thrust_delayed: bool = True
+    """Whether the thrust waits ``control_delay_s`` as the attitude does (False: the thrust asked
+    acts at once, the attitude's delay being its estimate's and its angle loop's)."""
     attitude_errors: tuple[tuple[float, float, float], ...] = ()
     """Fault injection: ``(t_s, roll_rad, pitch_rad)``, from ``t_s`` on (until the next) the
     autopilot's attitude estimate is tilted by these angles about the world's x and y against the
@@ -268,7 +271,10 @@ class VehicleSim:
         if self._delay_ticks:
             delayed = self._delayed
             delayed.append(setpoint)
-            setpoint = delayed.popleft() if len(delayed) > self._delay_ticks else None
+            late = delayed.popleft() if len(delayed) > self._delay_ticks else None
+            if late is not None and setpoint is not None and not self.config.thrust_delayed:
+                late = dataclasses.replace(late, thrust=setpoint.thrust)
+            setpoint = late
         if self._shaper is not None:
             setpoint = self._shaper.shape(setpoint, self.reported_attitude())
         if self._attitude_errors and setpoint is not None:

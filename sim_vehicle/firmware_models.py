@@ -54,6 +54,8 @@ class FirmwareModel:
     control_delay_s:
         Delay between a setpoint arriving and the attitude loop acting on it, beyond the
         emulator's own (whole 10 ms ticks).
+    thrust_delayed:
+        Whether the thrust asked waits ``control_delay_s`` too (False: it acts at once).
     start_yaw_rad:
         The heading the vehicle boots at (ENU: 0 east, pi/2 north); a seed mission's yaw 0 then
         turns it through its first seconds, which shakes x and y.
@@ -82,6 +84,7 @@ class FirmwareModel:
     estimator_ready_s: float | None = None
     hover_thrust_param: float | None = None
     control_delay_s: float = 0.0
+    thrust_delayed: bool = True
     start_yaw_rad: float = 0.0
     spool_delay_s: float = 0.0
     spool_time_s: float = 0.0
@@ -139,6 +142,15 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         # 0.150-0.155 s on every seed (the step's 10 % delay, 0.08-0.20 s on the firmware and
         # 0.00-0.22 s over eight seeds here, moves with the roll held just before the step).
         control_delay_s=0.03,
+        # ... on the attitude only: the thrust asked goes straight to the mixer (mc_rate_control's
+        # thrust_body), while the attitude waits on EKF2's estimate and the angle loop. With the
+        # estimate as pose and a bias learning at 8 m/s^2 per sqrt(s), the firmware flew the slow
+        # helix at 1.2-1.3 / 1.0 / 0.7 cm and the zig-zag at 1.2 / 1.1 / 1.0-1.1 cm; this model with
+        # the thrust delayed too 4.9 / 4.5 / 5.8 and 4.4 / 5.6 / 5.9 cm (bias 5; three seeds), with it
+        # at once 1.4 / 0.7 / 0.6 and 1.4 / 0.9 / 0.9 cm (bias 8). The roll step's fit is the same
+        # either way (0.116 + 0.152 s); without the fast bias the helix, zig-zag and trajectory 1
+        # move by 0.2 cm or less (the helix's z 1.65 to 1.47 cm).
+        thrust_delayed=False,
         # SIH starts facing north: ATTITUDE_QUATERNION's first yaw is 1.571 rad ENU.
         start_yaw_rad=1.5708,
         source="PX4 SITL SIH (PX4-Autopilot main 02e73e3b6f48), measured by benchmarks/fidelity.py",
