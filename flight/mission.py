@@ -21,6 +21,8 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
                                   # holds off its commands (its attitude estimate's error) and cancel it
       attitude_lead: false        # true: lead the autopilot's attitude loop (the vehicle profile's
                                   # attitude_time_constant_s) so its tilt follows as a 0.05 s loop would
+      estimate_bias_noise_m_s2_per_sqrt_s: 0.1  # with the autopilot's estimate as pose: how fast the
+                                  # learned bias may change (default 0.1); needs bias_compensation
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],
@@ -118,6 +120,10 @@ class ControllerSpec:
     """Lead the autopilot's attitude loop, whose time constant is the vehicle profile's
     (:class:`flight.control.controllers.AttitudeLead`); not on a flight with an excitation, which
     measures the autopilot's loop from a quiet hover."""
+    estimate_bias_noise_m_s2_per_sqrt_s: float | None = None
+    """With the autopilot's estimate as pose, how fast the learned bias may change (the
+    estimator's random walk, :attr:`flight.control.estimation.EstimatorConfig.bias_noise_m_s2_per_sqrt_s`);
+    None: the estimator's default.  Needs ``bias_compensation``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -395,7 +401,8 @@ def check_controller_fits(spec: ControllerSpec, vehicle: VehicleProfile, src: st
 
 def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
     r = _Reader(src, data, "controller.", {"kind", "gains", "integral", "bias_compensation", "drag_compensation",
-                                           "attitude_offset_compensation", "attitude_lead"})
+                                           "attitude_offset_compensation", "attitude_lead",
+                                           "estimate_bias_noise_m_s2_per_sqrt_s"})
     switches = {
         "bias_compensation": "cancel what the estimator learns the thrust model misses",
         "drag_compensation": "cancel the vehicle profile's drag_coefficient_n_s_m",
@@ -411,6 +418,12 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
     drag = data.get("drag_compensation", False)
     attitude = data.get("attitude_offset_compensation", False)
     lead = data.get("attitude_lead", False)
+    bias_noise = (r.number("estimate_bias_noise_m_s2_per_sqrt_s", None, strict=False, maximum=20.0)
+                  if r.has("estimate_bias_noise_m_s2_per_sqrt_s") else None)
+    if bias_noise is not None and not bias:
+        raise ConfigError(src, "controller.estimate_bias_noise_m_s2_per_sqrt_s",
+                          "sets how fast the learned bias follows, but bias_compensation is off: nothing would use it",
+                          "add bias_compensation: true, or remove estimate_bias_noise_m_s2_per_sqrt_s")
     if attitude and not bias:
         # A mocap body frame set a few degrees off the vehicle's reads as an attitude offset too:
         # the observer cancels it, and only the learned bias (whose input is thrust along that same
@@ -428,7 +441,7 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         presets = {"seed_hardware": SEED_HARDWARE_GAINS, "seed_simulation": SEED_SIMULATION_GAINS}
         if gains_raw not in presets:
             raise ConfigError(src, "controller.gains", f"unknown preset '{gains_raw}'", "use seed_hardware, seed_simulation or {kp: [x, y, z], kd: [x, y, z]}")
-        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag, attitude, lead)
+        return ControllerSpec(kind, presets[gains_raw], integral, bias, drag, attitude, lead, bias_noise)
     if not isinstance(gains_raw, Mapping):
         raise ConfigError(src, "controller.gains", f"expected a preset name or a mapping, got {gains_raw!r}", "write gains: {kp: [11, 11, 11], kd: [6, 6, 6]}")
     g = _Reader(src, gains_raw, "controller.gains.", {"kp", "kd"})
@@ -440,7 +453,8 @@ def _controller(src: str, data: Mapping[str, Any]) -> ControllerSpec:
         if not isinstance(value, (list, tuple)) or len(value) != 3:
             raise ConfigError(src, g.field(key), f"expected [x, y, z], got {value!r}", "give three gains")
         vectors.append(tuple(_number(src, f"{g.field(key)}[{i}]", v) for i, v in enumerate(value)))
-    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag, attitude, lead)  # type: ignore[arg-type]
+    return ControllerSpec(kind, Gains(kp=vectors[0], kd=vectors[1]), integral, bias, drag, attitude, lead,  # type: ignore[arg-type]
+                          bias_noise)
 
 
 def _integral(src: str, data: Mapping[str, Any]) -> IntegralGains:

@@ -48,7 +48,8 @@ from flight.offboard.sinks import FlightSink
 from flight.runlog import RunLog, read_samples
 from flight.trajectory.piecewise import Trajectory
 
-__all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "fly", "lockstep_handoff", "new_run_dir"]
+__all__ = ["BUSY_POLL_S", "EmulatorProcess", "Handoff", "RunOptions", "flight_config", "fly", "lockstep_handoff",
+           "new_run_dir"]
 
 
 Handoff = Literal["plain", "shared-core", "busy-poll"]
@@ -359,6 +360,28 @@ def _emulator_extras(options: RunOptions) -> list[str]:
     return extras
 
 
+def flight_config(mission: Mission, options: RunOptions) -> FlightConfig:
+    """The offboard loop's settings for ``mission`` flown with ``options``."""
+    return FlightConfig(
+        pose_timeout_s=mission.pose_timeout_s,
+        hold_s=mission.hold_s,
+        takeoff_speed_m_s=mission.takeoff_speed_m_s,
+        land_speed_m_s=mission.land_speed_m_s,
+        expected_pose_rate_hz=mission.emulator.mocap.rate_hz,
+        connect_timeout_s=options.connect_timeout_s,
+        geofence_margin_m=options.geofence_margin_m,
+        min_battery_pct=options.min_battery_pct,
+        excitation=mission.excitation,
+        hold_heading=mission.trajectory.yaw_rad is None,
+        attitude_offset_compensation=mission.controller.attitude_offset_compensation,
+        # An identification flight hovers quietly, as for the lead (_controller): on the emulator's
+        # PX4 model the fast bias busied the roll commands before the roll step and moved its fitted
+        # delay and lag from 0.116 + 0.152 s to 0.106-0.112 + 0.158-0.168 s.
+        estimate_bias_noise_m_s2_per_sqrt_s=(mission.controller.estimate_bias_noise_m_s2_per_sqrt_s
+                                             if mission.excitation is None else None),
+    )
+
+
 def _fly_over(
     mission: Mission, trajectory: Trajectory, transport: Transport, options: RunOptions, tlog_file: Any,
     wall_origin_us: int, on_tick: Callable[[Phase, float, float, float], None] | None,
@@ -387,19 +410,7 @@ def _fly_over(
     safety = SafetyOptions(autopilot=options.autopilot, pose_source=source, forward_mocap=options.forward_mocap,
                            dry_run=options.dry_run, geofence_m=fence,  # type: ignore[arg-type]
                            ardupilot_thrust=options.ardupilot_thrust, path_check=path_check)
-    config = FlightConfig(
-        pose_timeout_s=mission.pose_timeout_s,
-        hold_s=mission.hold_s,
-        takeoff_speed_m_s=mission.takeoff_speed_m_s,
-        land_speed_m_s=mission.land_speed_m_s,
-        expected_pose_rate_hz=mission.emulator.mocap.rate_hz,
-        connect_timeout_s=options.connect_timeout_s,
-        geofence_margin_m=options.geofence_margin_m,
-        min_battery_pct=options.min_battery_pct,
-        excitation=mission.excitation,
-        hold_heading=mission.trajectory.yaw_rad is None,
-        attitude_offset_compensation=mission.controller.attitude_offset_compensation,
-    )
+    config = flight_config(mission, options)
     # The run log (a sink) keeps the rows on disk; the flight keeps none, so a long flight's
     # memory stays flat. The samples are read back from the file once it has ended.
     flight = OffboardFlight(link, trajectory, _controller(mission), mission.vehicle, config,

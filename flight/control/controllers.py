@@ -130,7 +130,8 @@ class PDController:
         every turn.  Zero: the seed's law exactly.
     attitude_lead_s:
         The autopilot's attitude time constant to lead (:class:`AttitudeLead`):
-        roll and pitch come from the led ``a_c``, the thrust from ``a_c``.
+        roll and pitch come from the led ``a_c`` (the learned bias cancelled after
+        the lead, not led), the thrust from ``a_c``.
         Zero: no lead, the seed's law exactly.
     """
 
@@ -170,7 +171,7 @@ class PDController:
         """One control step: eqs. (2), (3) and (7), then the safety clamps."""
         g = GRAVITY_M_S2
         acx, acy, acz = self.commanded_acceleration(state, reference)
-        tx, ty = (acx, acy) if self.lead is None else self.lead.apply(state.time_s, acx, acy)
+        tx, ty = (acx, acy) if self.lead is None else _led(self.lead, state, acx, acy, self.bias_compensation)
         psi = state.yaw_rad
         s, c = math.sin(psi), math.cos(psi)
         thrust = self.mass_kg * (g + acz)
@@ -356,7 +357,7 @@ class GeometricController:
         saturated = False
         if fz < 0.05 * m * g:
             fz, saturated = 0.05 * m * g, True  # never ask to be pulled down: keep the axis defined
-        tx, ty = (acx, acy) if self.lead is None else self.lead.apply(state.time_s, acx, acy)
+        tx, ty = (acx, acy) if self.lead is None else _led(self.lead, state, acx, acy, self.bias_compensation)
         fx, fy = m * tx, m * ty
         horizontal = math.hypot(fx, fy)
         max_horizontal = fz * math.tan(self.max_tilt_rad)
@@ -380,6 +381,20 @@ class GeometricController:
         thrust = fx * z_body[0] + fy * z_body[1] + fz * z_body[2]
         clamped = min(max(thrust, 0.0), self.max_thrust_n)
         return AttitudeCommand(clamped, roll, pitch, yaw, saturated or clamped != thrust, (acx, acy, acz))
+
+
+def _led(lead: AttitudeLead, state: EstimatedState, ax: float, ay: float, bias_compensation: bool) -> tuple[float, float]:
+    """The horizontal ``a_c`` through ``lead``, the learned bias cancelled after it, not led.
+
+    The bias is the estimator's reading of what the commands miss, not a command: led, a bias
+    learning fast from PX4's estimate (a random walk of 3-7 m/s^2 per sqrt(s)) drove the
+    firmware's roll commands into the 35 deg clamps at 1.2 Hz (sd 13 deg); cancelled after the
+    lead, the slow helix flew with roll commands of sd 7.6-8.0 deg."""
+    if not bias_compensation:
+        return lead.apply(state.time_s, ax, ay)
+    bx, by = state.bias_m_s2[0], state.bias_m_s2[1]
+    tx, ty = lead.apply(state.time_s, ax + bx, ay + by)
+    return tx - bx, ty - by
 
 
 def _cross(a: Vector3, b: Vector3) -> Vector3:

@@ -77,6 +77,9 @@ class FlightConfig:
     attitude_offset_compensation: bool = False
     """Learn the tilt the autopilot holds off its commands from the mocap's attitude and cancel it
     (:mod:`flight.control.attitude_offset`); nothing is learned with the autopilot's estimate as pose."""
+    estimate_bias_noise_m_s2_per_sqrt_s: float | None = None
+    """With the autopilot's estimate as pose, the learned bias's random walk (None: the
+    estimator's default; :attr:`flight.mission.ControllerSpec.estimate_bias_noise_m_s2_per_sqrt_s`)."""
     saturated_abort_s: float = 2.0
     """Commands held at the tilt or thrust limit this long without a break, with the pose at least
     ``saturated_abort_error_m`` from the reference, end the mission: the vehicle cannot follow."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from flight.control.attitude_offset import AttitudeOffsetObserver
 from flight.control.controllers import Controller
@@ -185,8 +185,12 @@ class FlightState:
         """
         max_speed = 2.0 * self._vehicle.limits.max_speed_m_s
         if self._from_autopilot:
-            return PoseEstimator(EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False, follow_resets=True,
-                                                 max_speed_m_s=max_speed))
+            config = EstimatorConfig(gate_sigmas=math.inf, reject_repeats=False, follow_resets=True,
+                                     max_speed_m_s=max_speed)
+            bias_noise = self._config.estimate_bias_noise_m_s2_per_sqrt_s
+            if bias_noise is not None:
+                config = replace(config, bias_noise_m_s2_per_sqrt_s=bias_noise)
+            return PoseEstimator(config)
         return PoseEstimator(EstimatorConfig(max_speed_m_s=max_speed))
 
     def _count(self, kind: str, times: int = 1) -> None:

@@ -122,6 +122,30 @@ def test_that_the_attitude_lead_cuts_the_horizontal_error_behind_px4s_slow_angle
 
 
 @pytest.mark.slow
+def test_that_a_bias_learned_fast_from_px4s_estimate_cuts_the_helixs_error(fly_lockstep: FlyFn) -> None:
+    # Fixture: the slow helix on the px4_sih profile, flown on the emulator's PX4 SIH model with its
+    # estimate as pose; the profile learns the bias at 8 m/s^2 per sqrt(s), the copy at the default 0.1
+    import dataclasses
+
+    from flight.files import load_vehicle
+    from flight.mission import load_mission
+
+    mission = load_mission(MISSIONS / "trajectory3_helix_slow.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    assert mission.controller.estimate_bias_noise_m_s2_per_sqrt_s == 8.0
+    slow = dataclasses.replace(mission, controller=dataclasses.replace(
+        mission.controller, estimate_bias_noise_m_s2_per_sqrt_s=None))
+    # Test
+    fast_bias, _ = fly_lockstep(mission, autopilot="px4", pose_source="autopilot")
+    slow_bias, _ = fly_lockstep(slow, autopilot="px4", pose_source="autopilot")
+    # Assert: measured 1.4 / 0.7 / 0.6 cm against 2.4 / 1.1 / 1.5 cm (on PX4 SITL 1.2-1.3 / 1.0 / 0.7
+    # against 1.9 / 1.3 / 1.4 cm)
+    assert fast_bias["completed"] and slow_bias["completed"]
+    for axis in range(3):
+        assert (fast_bias["position_error"]["average"][axis]
+                < 0.8 * slow_bias["position_error"]["average"][axis]), (fast_bias, slow_bias)
+
+
+@pytest.mark.slow
 def test_that_integral_action_absorbs_an_unknown_mass(fly_lockstep: FlyFn, write_mission: Callable[..., Path]) -> None:
     # Fixture: believed 0.2 kg, true 0.22 kg (the seed had no scale); PD sags ~9 cm here.
     path = write_mission({

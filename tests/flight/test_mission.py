@@ -547,6 +547,38 @@ def test_that_a_controller_switch_that_is_not_true_or_false_names_the_field_and_
     assert f"controller.{key}" in said and "expected true or false, got 'yes'" in said and f"write {key}: true" in said
 
 
+@pytest.mark.parametrize(("extra", "field", "says"), [
+    ("", "controller.estimate_bias_noise_m_s2_per_sqrt_s", "bias_compensation is off"),
+    ("bias_compensation: true, ", "controller.estimate_bias_noise_m_s2_per_sqrt_s", "20"),
+])
+def test_that_a_fast_bias_without_the_bias_or_beyond_its_range_is_refused(
+        tmp_path: Path, extra: str, field: str, says: str) -> None:
+    # Fixture: 50 m/s^2 per sqrt(s) (at most 20), or 5 with nothing to use it
+    value = 5 if not extra else 50
+    path = tmp_path / "m.yaml"
+    path.write_text(f"controller: {{kind: pd, {extra}estimate_bias_noise_m_s2_per_sqrt_s: {value}}}\n"
+                    "route:\n  waypoints: [[0, 0, 1], [1, 0, 1]]\n", encoding="utf-8")
+    # Test / Assert
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    said = str(info.value)
+    assert field in said and says in said, said
+
+
+def test_that_the_fast_bias_reaches_the_flight_but_not_an_identification_flight(tmp_path: Path) -> None:
+    # Fixture: the px4_sih profile learns its bias at 8 on PX4's estimate
+    from flight.files import load_vehicle
+    from flight.runner import RunOptions, flight_config
+
+    missions = Path(__file__).resolve().parents[2] / "missions"
+    helix = load_mission(missions / "trajectory3_helix_slow.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    step = load_mission(missions / "identification" / "roll_step.yaml").with_vehicle(load_vehicle("px4_sih"), "px4_sih")
+    # Test / Assert
+    assert helix.controller.estimate_bias_noise_m_s2_per_sqrt_s == 8.0
+    assert flight_config(helix, RunOptions()).estimate_bias_noise_m_s2_per_sqrt_s == 8.0
+    assert flight_config(step, RunOptions()).estimate_bias_noise_m_s2_per_sqrt_s is None
+
+
 def test_that_explicit_gains_stay_when_another_vehicle_is_flown(tmp_path: Path) -> None:
     from flight.files import load_vehicle
 

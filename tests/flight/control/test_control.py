@@ -489,3 +489,29 @@ def test_that_the_lead_turns_roll_and_pitch_but_not_the_pd_thrust_and_is_off_by_
     assert led_cmd.acceleration_m_s2 == pytest.approx(plain_cmd.acceleration_m_s2)
     if kind == "pd":
         assert led_cmd.thrust_n == plain_cmd.thrust_n
+
+
+@pytest.mark.parametrize("kind", ["pd", "geometric"])
+def test_that_the_lead_cancels_a_step_of_the_learned_bias_without_leading_it(kind: str) -> None:
+    # Fixture: level hover on the reference, then the learned bias steps to 0.3 m/s^2 east
+    import dataclasses
+
+    limits = {"mass_kg": MASS, "max_thrust_n": 10.0, "max_tilt_rad": 1.2}
+
+    def make(lead_s: float) -> PDController | GeometricController:
+        if kind == "pd":
+            return PDController(SEED_HARDWARE_GAINS, bias_compensation=True, attitude_lead_s=lead_s, **limits)
+        return GeometricController(SEED_HARDWARE_GAINS, integral=IntegralGains(ki=(0.0, 0.0, 0.0)),
+                                   bias_compensation=True, attitude_lead_s=lead_s, **limits)
+
+    led, plain = make(0.25), make(0.0)
+    for c in (led, plain):
+        c.update(state(), setpoint())
+    biased = dataclasses.replace(state(), time_s=0.01, bias_m_s2=(0.3, 0.0, 0.0))
+    # Test
+    led_cmd, plain_cmd = led.update(biased, setpoint()), plain.update(biased, setpoint())
+    # Assert: the led command cancels the bias exactly as the unled one does (led, the step would
+    # be multiplied by 1 + 4 exp(-0.2) = 4.27)
+    assert plain_cmd.pitch_rad < 0.0
+    assert led_cmd.pitch_rad == pytest.approx(plain_cmd.pitch_rad, rel=1e-9)
+    assert led_cmd.roll_rad == pytest.approx(plain_cmd.roll_rad, abs=1e-12)
