@@ -47,17 +47,12 @@ READY_S = {"px4": 10.0, "ardupilot": 50.0}
 # Take-off ramp, landing from up to 2 m at the missions' 0.3 m/s, the landing detectors, disarm.
 MARGIN_S = 30.0
 
-# Measured on this machine (figures in the reasons: before the px4_sih profile's drag compensation,
-# then with it, then with its attitude lead as well): PX4 SIH holds a hover only to about 2 cm in x
-# on its GNSS-aided estimate, whose wander the stack flies, above the seed's 1.4-1.5 cm helix and
-# zig-zag rows; trajectory 1's z passes when flown alone, not beside the other tests. Completion, landing and disarming are still
-# asserted before the accuracy.
-_PX4_ACCURACY = "measured on PX4 SIH at --speed 5 with the estimate as pose"
-KNOWN_FAILURES: dict[tuple[str, str], str] = {
-    ("px4", "trajectory1"): _PX4_ACCURACY + ": 5.3-5.7 / 6.1-7.8 / 1.6-3.1, then 3.7 / 4.5 / 2.5, then 1.7-2.4 / 1.8-2.4 / 1.7-2.8 cm against the seed's 5.7 / 4.9 / 2.0 cm",
-    ("px4", "trajectory3_helix_slow"): _PX4_ACCURACY + ": 2.0-2.6 / 2.6-3.4 / 1.4-1.6, then 1.8-2.0 / 3.1-3.2 / 1.6-1.9, then 1.8-1.9 / 1.3-1.4 / 1.4-1.6 cm against 1.4 / 2.9 / 5.3 cm",
-    ("px4", "trajectory4_zigzag_quintic"): _PX4_ACCURACY + ": 2.3 / 7.0 / 2.3, then 1.9 / 3.1-3.3 / 1.9-2.1, then 2.0 / 1.3-1.5 / 1.7 cm against 1.5 / 4.4 / 5.6 cm",
-}
+# Missions known to miss the seed's row on a firmware, with the reason (an expected failure, not
+# strict: completion, landing and disarming are still asserted first). None now: PX4 SIH's slow
+# helix, zig-zag and trajectory 1 missed it (x 1.8-2.0 cm against 1.4-1.5, trajectory 1's z 2.3-2.8
+# cm beside the other tests against 2.0) until the px4_sih profile learned its bias fast from the
+# estimate (1.2 / 0.9 / 0.7, 1.2 / 1.1 / 1.0 and 1.6 / 1.5 / 1.4 cm).
+KNOWN_FAILURES: dict[tuple[str, str], str] = {}
 
 
 def _timeout_s(firmware: Firmware, speed: float, mission: Path) -> float:
