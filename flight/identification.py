@@ -16,7 +16,7 @@ The 10 % delay of a roll step flown on a wandering estimate moves with the roll 
 held just before it (0.00-0.22 s over eight seeds of one emulated flight).  :func:`delay_and_lag`
 measures the whole response instead: the delay and the first-order lag that carry the roll asked
 for, all of it (the controller's roll before the step included), onto the roll flown, fitted over
-the step and the second after it (the same eight seeds: within 4 ms and 5 ms).
+the step and the second after it (on four of those seeds: one delay, lags within 5 ms).
 """
 
 from __future__ import annotations

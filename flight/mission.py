@@ -21,8 +21,9 @@ A mission, with every section and its defaults (see ``missions/*.yaml``)::
                                   # holds off its commands (its attitude estimate's error) and cancel it
       attitude_lead: false        # true: lead the autopilot's attitude loop (the vehicle profile's
                                   # attitude_time_constant_s) so its tilt follows as a 0.05 s loop would
-      estimate_bias_noise_m_s2_per_sqrt_s: 0.1  # with the autopilot's estimate as pose: how fast the
-                                  # learned bias may change (default 0.1); needs bias_compensation
+      estimate_bias_noise_m_s2_per_sqrt_s: null  # with the autopilot's estimate as pose: how fast
+                                  # the learned bias may change, m/s^2 per sqrt(s) (null: the
+                                  # estimator's 0.1); needs bias_compensation
     route:
       waypoints: [[x, y, z], ...] # ENU, m, at least two (optionally with a world to check against)
       # or: world: worlds/maze.yaml, start: [x, y, z], goal: [x, y, z],

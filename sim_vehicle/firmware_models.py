@@ -144,11 +144,11 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         control_delay_s=0.03,
         # ... on the attitude only: the thrust asked goes straight to the mixer (mc_rate_control's
         # thrust_body), while the attitude waits on EKF2's estimate and the angle loop. With the
-        # estimate as pose and a bias learning at 8 m/s^2 per sqrt(s), the firmware flew the slow
-        # helix at 1.2-1.3 / 1.0 / 0.7 cm and the zig-zag at 1.2 / 1.1 / 1.0-1.1 cm; this model with
-        # the thrust delayed too 4.9 / 4.5 / 5.8 and 4.4 / 5.6 / 5.9 cm (bias 5; three seeds), with it
-        # at once 1.4 / 0.7 / 0.6 and 1.4 / 0.9 / 0.9 cm (bias 8). The roll step's fit is the same
-        # either way (0.116 + 0.152 s); without the fast bias the helix, zig-zag and trajectory 1
+        # estimate as pose and a bias learning at 5 m/s^2 per sqrt(s), the firmware flew the slow
+        # helix at 1.2-1.4 / 1.0 / 0.7 cm and the zig-zag at 1.3-1.4 / 1.1 / 1.0-1.2 cm (two runs); this
+        # model with the thrust delayed too at 4.9 / 4.5 / 5.8 and 4.4 / 5.6 / 5.9 cm, with the thrust
+        # at once at 1.5 / 0.7 / 0.7 and 1.4 / 0.9 / 0.9 cm (three seeds). The roll step's fit is the
+        # same either way (0.116 + 0.152 s); without the fast bias the helix, zig-zag and trajectory 1
         # move by 0.2 cm or less (the helix's z 1.65 to 1.47 cm).
         thrust_delayed=False,
         # SIH starts facing north: ATTITUDE_QUATERNION's first yaw is 1.571 rad ENU.
@@ -186,7 +186,7 @@ FIRMWARE_MODELS: Mapping[tuple[str, str], FirmwareModel] = MappingProxyType({
         attitude_time_constant_s=0.29,
         # No delay beyond the emulator's own tick. The whole roll step, fitted as a delay and a lag
         # (flight.identification.delay_and_lag): the firmware 0.038-0.042 s + 0.142-0.144 s in three
-        # runs; the shaped loop with no delay 0.041 s, with 20 ms (the step's 10 % point, 0.055-0.081 s
+        # runs; the shaped loop with no delay 0.040 s + 0.138 s, with 20 ms (the step's 10 % point, 0.055-0.081 s
         # in five runs, had asked for it) 0.060 s + 0.136 s. Trajectory 1 at 1.5x had said the same:
         # the firmware's roll follows the roll asked for 20 ms earlier than the emulator's did.
         control_delay_s=0.0,

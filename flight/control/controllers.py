@@ -387,9 +387,9 @@ def _led(lead: AttitudeLead, state: EstimatedState, ax: float, ay: float, bias_c
     """The horizontal ``a_c`` through ``lead``, the learned bias cancelled after it, not led.
 
     The bias is the estimator's reading of what the commands miss, not a command: led, a bias
-    learning fast from PX4's estimate (a random walk of 3-7 m/s^2 per sqrt(s)) drove the
+    learning fast from PX4's estimate (a random walk of 5 m/s^2 per sqrt(s)) drove the
     firmware's roll commands into the 35 deg clamps at 1.2 Hz (sd 13 deg); cancelled after the
-    lead, the slow helix flew with roll commands of sd 7.6-8.0 deg."""
+    lead, the slow helix flew with roll commands of sd 7.8 deg (7.7-8.4 at the profile's 8)."""
     if not bias_compensation:
         return lead.apply(state.time_s, ax, ay)
     bx, by = state.bias_m_s2[0], state.bias_m_s2[1]
