@@ -43,7 +43,8 @@ controller:
   # With its estimate as pose, what the commands miss changes faster than the default 0.1 m/s^2 per
   # sqrt(s) lets the learned bias follow (EKF2's estimate moves with SIH's GNSS noise): learning
   # it at 8 on this firmware took the slow helix's x / y / z from 1.9 / 1.3 / 1.4 cm to
-  # 1.2-1.3 / 1.0 / 0.7 cm and the zig-zag's x from 2.0 to 1.2 cm; 5 gave 1.2-1.4 and 1.3-1.4 cm.
+  # 1.2-1.3 / 1.0 / 0.7 cm and the zig-zag's x from 2.0 to 1.2-1.4 cm; 5 gave 1.2-1.4 and 1.3-1.4
+  # cm, 12 no better (1.25 and 1.35-1.47 cm).
   # The cost: roll commands of sd 7.7-8.4 deg (was 5.4) and thrust of sd 1.1-1.6 N (was 0.35),
   # while the roll flown stays within 0.5 deg of its sd without it. The bias is cancelled after the
   # lead, not led (flight.control.controllers).
