@@ -50,6 +50,16 @@ def _window(text: str) -> tuple[float, float]:
     return window
 
 
+def _mav_cmd(text: str) -> int:
+    try:
+        command = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a MAV_CMD id (e.g. 176 for DO_SET_MODE), got '{text}'") from None
+    if not 0 <= command <= 65535:
+        raise argparse.ArgumentTypeError(f"a MAV_CMD id is 0..65535, got '{text}'")
+    return command
+
+
 def _fault(shape: str, *, ranges: tuple[tuple[float, float, str], ...]) -> Callable[[str], tuple[float, ...]]:
     """An option parser for a fault written ``shape`` (e.g. ``T:DX,DY,DZ``): its numbers, in order,
     the first ``len(ranges)`` of them each within ``(low, high, description)``."""
@@ -168,6 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="fault injection: refuse every arm command with this pre-arm reason")
     parser.add_argument("--deny-mode", default="", metavar="REASON",
                         help="fault injection: refuse OFFBOARD / GUIDED(_NOGPS) with this reason")
+    parser.add_argument("--lose-ack", type=_mav_cmd, action="append", default=[], metavar="MAV_CMD",
+                        help="fault injection: never send the COMMAND_ACK of this command id (repeatable), "
+                             "e.g. 176 DO_SET_MODE, 400 COMPONENT_ARM_DISARM; the command still acts")
     parser.add_argument("--link-outage", type=_window, action="append", default=[], metavar="START:DURATION",
                         help="fault injection: drop all traffic both ways in this simulated window (repeatable)")
     add_link_options(parser)
@@ -350,6 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                          freezes=tuple(args.estimate_freeze), resets=tuple(args.estimate_reset)),
             control_delay_s=model.control_delay_s if model is not None else 0.0,
             thrust_delayed=model.thrust_delayed if model is not None else True,
+            lost_acks=tuple(args.lose_ack),
             liftoff_speed_m_s=model.liftoff_speed_m_s if model is not None else 0.0,
             sensor_smoothing_s=model.sensor_smoothing_s if model is not None else 0.0,
             input_shaping_s=model.input_shaping_s if model is not None else 0.0,
@@ -419,7 +433,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"sim-vehicle rejected: {stats.foreign_packets} addressed elsewhere, {stats.unknown_packets} unknown ids, "
           f"{stats.rejected_attitudes} setpoints with a NaN or non-unit quaternion, {stats.rejected_thrusts} with a "
           f"NaN or out-of-range thrust, {stats.rejected_commands} commands with absurd parameters (DENIED), "
-          f"{stats.rejected_params} parameter sets; {stats.unhandled_packets} packets not acted on", flush=True)
+          f"{stats.rejected_params} parameter sets; {stats.unhandled_packets} packets not acted on; "
+          f"{stats.acks_lost} COMMAND_ACKs lost (--lose-ack)", flush=True)
     if config.link_faults.active:
         print(f"sim-vehicle link faults {config.link_faults.describe()}: up {stats.link_up.describe()}; "
               f"down {stats.link_down.describe()}", flush=True)

@@ -117,6 +117,9 @@ class EmulatorConfig:
     """Time between the autopilot deciding what its attitude loop holds and the loop acting on it
     (whole ticks): a firmware's sensing, estimation and scheduling delays."""
     thrust_delayed: bool = True
+    lost_acks: tuple[int, ...] = ()
+    """Fault injection: the COMMAND_ACKs of these MAV_CMD ids are never sent (a link that loses
+    them); the commands still act, and HEARTBEAT shows what they did."""
     """Whether the thrust waits ``control_delay_s`` as the attitude does (False: the thrust asked
     acts at once, the attitude's delay being its estimate's and its angle loop's)."""
     attitude_errors: tuple[tuple[float, float, float], ...] = ()
@@ -188,6 +191,8 @@ class EmulatorStats:
     rejected_thrusts: int = 0
     """SET_ATTITUDE_TARGET with a NaN, infinite or out-of-range (outside -1..1) thrust, ignored likewise."""
     rejected_commands: int = 0
+    acks_lost: int = 0
+    """COMMAND_ACKs not sent (``EmulatorConfig.lost_acks``)."""
     """COMMAND_LONG with a NaN, infinite or out-of-range parameter where one is read, answered DENIED."""
     rejected_params: int = 0
     """PARAM_SET of an unknown name, or a NaN, infinite or out-of-range value, ignored (the held value is echoed)."""

@@ -243,7 +243,10 @@ class Inbound:
         else:
             self._stats.rejected_commands += 1
             result = MAV_RESULT["DENIED"]
-        self._answers.append(codec.pack_message(codec.mav.command_ack_encode(command, result)))
+        if command in self._sim.config.lost_acks:
+            self._stats.acks_lost += 1
+        else:
+            self._answers.append(codec.pack_message(codec.mav.command_ack_encode(command, result)))
         if command in (512, 520) and result == 0 and (command == 520 or int(params[0]) == 148):
             config = self._config
             self._answers.append(codec.pack_message(codec.mav.autopilot_version_encode(

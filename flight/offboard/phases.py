@@ -294,6 +294,13 @@ class PhaseSteps(ControlLoop):
                 else:
                     self._send_command(MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
             return False
+        if self._pending.result is None and self._heartbeat_shows_done():
+            # Its COMMAND_ACK was lost (through a lossy proxy, no DO_SET_MODE ack from ArduCopter SITL
+            # arrived in four tries), but the vehicle's HEARTBEAT already shows what was asked for.
+            what = "the mode switch" if self.phase is Phase.OFFBOARD else "arming"
+            self._event(f"{what} not acknowledged yet, but HEARTBEAT shows it done: taken as accepted")
+            self._pending = None
+            return True
         try:
             result = self._command_state()
         except LinkTimeout as exc:
@@ -316,6 +323,15 @@ class PhaseSteps(ControlLoop):
             return False
         self._finish(Outcome.REJECTED, f"{what}{rejected}{self._said()}; stopping before anything flies")
         return False
+
+    def _heartbeat_shows_done(self) -> bool:
+        """The newest HEARTBEAT shows the offboard mode (in OFFBOARD) or the vehicle armed (in ARM)."""
+        hb, profile = self._last_heartbeat, self._profile
+        if hb is None or profile is None:
+            return False
+        if self.phase is Phase.OFFBOARD:
+            return profile.in_offboard(hb.custom_mode)
+        return self.phase is Phase.ARM and hb.armed
 
     def _fly_takeoff(self, now: float) -> None:
         assert self._takeoff is not None

@@ -463,3 +463,20 @@ def test_that_a_vehicle_disarmed_in_flight_ends_the_mission_at_once(tmp_path: Pa
     # Assert: not a completed mission, and not 600 s of holding a disarmed vehicle
     assert summary["outcome"] == "DISARMED_IN_FLIGHT", events(summary)
     assert events(summary)[-2].startswith("failsafe: the autopilot disarmed the vehicle in "), events(summary)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_that_a_lost_mode_or_arm_ack_is_taken_from_the_heartbeat_and_the_flight_completes(
+        mission_file: Callable[..., Path], tmp_path: Path, flavour: str) -> None:
+    # Fixture: the vehicle switches mode and arms, but no COMMAND_ACK of either ever arrives
+    # (through a lossy proxy, no DO_SET_MODE ack from ArduCopter SITL arrived in four tries)
+    with emulator("--lockstep", "--speed", "max", "--autopilot", flavour, "--lose-ack", "176", "--lose-ack", "400") \
+            as (address, out):
+        summary = fly_connected(mission_file(), address, tmp_path / "run")
+    # Assert: both taken from HEARTBEAT; the flight completes, lands and disarms
+    text = events(summary)
+    assert summary["outcome"] == "COMPLETED", text[-10:]
+    assert any(t.startswith("the mode switch not acknowledged yet, but HEARTBEAT shows it done") for t in text), text
+    assert any(t.startswith("arming not acknowledged yet, but HEARTBEAT shows it done") for t in text), text
+    assert final_state(out).startswith("sim-vehicle final state: disarmed, on the ground")
