@@ -111,10 +111,10 @@ def test_that_a_vehicle_25_percent_heavier_than_its_profile_does_not_sag_after_1
     # Assert: no sag once the learned bias has settled (the seed's PD law sags about 21 cm here)
     assert flight.returncode == 0, flight.describe()
     x, y, z = error_after_10_s_of_hold(tmp_path / "run")
-    # The target is 2 cm; measured 1.6-2.1 cm over fresh starts (barometric height wanders about a
-    # centimetre): the bound leaves that wander, far from the seed's law's 21 cm of sag. With mocap in
-    # the loop the target holds on every axis (test_mocap_flights.py).
-    assert z < 0.025, f"average |error| x/y/z after 10 s: {(x, y, z)} m"
-    # x and y are not what a mass error moves; on PX4 SIH's GNSS estimate they wander 1.5-4.0 cm in
-    # hover at the profile's own mass too (the README's firmware table; 4.04 cm in one CI run)
-    assert x < 0.05 and y < 0.05, f"average |error| x/y/z after 10 s: {(x, y, z)} m"
+    # The target is 2 cm, on the axis a mass error moves: with px4_sih's fast bias z measured
+    # 0.65-0.82 cm over six fresh starts (1.6-2.1 cm before it), against the seed's law's 21 cm of sag.
+    # With mocap in the loop the target holds on every axis (test_mocap_flights.py).
+    assert z < 0.02, f"average |error| x/y/z after 10 s: {(x, y, z)} m"
+    # x and y are not what a mass error moves; PX4 SIH's GNSS estimate wanders 1.1-2.0 cm here
+    # (x 1.50-1.96, y 1.13-1.62 cm in six runs), as in hover at the profile's own mass
+    assert x < 0.03 and y < 0.03, f"average |error| x/y/z after 10 s: {(x, y, z)} m"
